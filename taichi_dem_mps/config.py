@@ -1,0 +1,347 @@
+"""Scene files (TOML) read into typed, validated configuration objects.
+
+Everything a user can get wrong is caught here, at the edge, with one message that names the key
+path and what is allowed; the physics never sees text.
+"""
+
+import difflib
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+
+class ConfigError(ValueError):
+    """A scene the program cannot run; the message names the key and what is allowed."""
+
+
+# ----------------------------------------------------------------------------- typed objects
+
+@dataclass(frozen=True)
+class SolverConfig:
+    l0: float = 0.01  # particle spacing (m); the paper's value
+    dt: float = 1e-3  # time step (s), or its cap when courant is set
+    courant: float = 0.0  # if > 0, dt = courant * l0 / u_max, capped by dt
+    courant_limit: float = 0.5  # a fixed step past this Courant number is reduced (or refused)
+    adapt_dt: bool = True  # False: refuse a step past courant_limit instead of reducing it
+    precision: str = "float64"
+    re_number_density: float = 2.1  # x l0, Koshizuka & Oka (1996)
+    re_laplacian: float = 3.1  # x l0, Koshizuka & Oka (1996)
+    surface_beta: float = 0.97  # free surface where n* < beta n0 (SPEC 5.3)
+    # Ikeda et al. (2001): water's compressibility 0.45e-9 1/Pa makes the PPE strictly dominant.
+    compressibility: float = 0.45e-9
+    # Relaxation of the PPE source, a standard choice in explicit-collision MPS codes; measured in
+    # tests/test_dam_break.py against Martin & Moyce.
+    relaxation: float = 0.2
+    # Relative CG residual: 1e-4 changes the dam-break pressure by < 0.1 % of its peak against
+    # 1e-8 (measured, bench tradeoff) at half the iterations.
+    pressure_tolerance: float = 1e-4
+    # "one_kernel": whole CG in one serial kernel (launch-bound CPU runs); "kernel_per_phase":
+    # parallel kernels (GPU, big systems); "auto" picks by backend and size (solver.py).
+    pressure_solver: str = "auto"
+    max_pressure_iterations: int = 2000
+    collision_distance: float = 0.5  # x l0, Koshizuka's collision model
+    collision_restitution: float = 0.2  # Koshizuka's collision model
+    max_neighbours: int = 64  # list capacity; 2.1/3.1 l0 radii hold ~12/29 on a lattice
+
+
+@dataclass(frozen=True)
+class Material:
+    name: str
+    density: float  # kg/m^3
+    viscosity: float  # kinematic, m^2/s
+    phase: str  # "water" (liquid phase) or "sediment" (the solid phase as a fluid)
+
+
+@dataclass(frozen=True)
+class Region:
+    """A polygon (list of (x, y) vertices, metres) in which lattice sites are filled."""
+    polygon: tuple
+
+    @property
+    def bounds(self):
+        xs = [p[0] for p in self.polygon]
+        ys = [p[1] for p in self.polygon]
+        return (min(xs), min(ys)), (max(xs), max(ys))
+
+
+@dataclass(frozen=True)
+class FluidBlock:
+    material: str
+    region: Region
+
+
+@dataclass(frozen=True)
+class FrontOutput:
+    origin: float = 0.0  # x of the back wall's face (m)
+    column_width: float = 0.25  # a of Martin & Moyce (m)
+
+
+@dataclass(frozen=True)
+class BottomPressureOutput:
+    x: tuple = (0.0, 1.0)  # x range of bottom wall particles averaged (m)
+    depth: float = 0.3  # still-water depth for rho g h (m)
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    interval: float = 0.01  # s between recorded samples
+    front: FrontOutput = None
+    bottom_pressure: BottomPressureOutput = None
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    name: str
+    description: str
+    duration: float
+    gravity: tuple
+    solver: SolverConfig
+    materials: dict
+    walls: tuple
+    fluids: tuple
+    output: OutputConfig
+    source: str = ""
+
+    def with_solver(self, **changes):
+        return replace(self, solver=replace(self.solver, **changes))
+
+
+# ----------------------------------------------------------------------------- validation
+
+def _suggest(key, allowed):
+    close = difflib.get_close_matches(key, allowed, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _check_keys(table, allowed, path):
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path or 'scene'}: expected a table, got {type(table).__name__}")
+    for key in table:
+        if key not in allowed:
+            where = f"{path}.{key}" if path else key
+            raise ConfigError(f"{where}: unknown key{_suggest(key, allowed)}; allowed: "
+                              f"{', '.join(sorted(allowed))}")
+
+
+def _number(value, path, *, positive=False, minimum=None, maximum=None, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(f"{path}: expected {kind}, got {value!r}")
+    if integer and not isinstance(value, int):
+        raise ConfigError(f"{path}: expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}: must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise ConfigError(f"{path}: must be > 0, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise ConfigError(f"{path}: must be >= {minimum}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{path}: must be <= {maximum}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _string(value, path, choices=None):
+    if not isinstance(value, str):
+        raise ConfigError(f"{path}: expected a string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{path}: must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+def _point(value, path):
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(f"{path}: expected a point [x, y] in metres, got {value!r}")
+    return (_number(value[0], f"{path}[0]"), _number(value[1], f"{path}[1]"))
+
+
+def _region(table, path):
+    """A region is `box = [[x0, y0], [x1, y1]]` or `polygon = [[x, y], ...]`."""
+    shapes = [k for k in ("box", "polygon") if k in table]
+    if len(shapes) != 1:
+        raise ConfigError(f"{path}: give exactly one of 'box' or 'polygon'")
+    if shapes[0] == "box":
+        box = table["box"]
+        if not isinstance(box, list) or len(box) != 2:
+            raise ConfigError(f"{path}.box: expected [[x0, y0], [x1, y1]], got {box!r}")
+        (x0, y0), (x1, y1) = _point(box[0], f"{path}.box[0]"), _point(box[1], f"{path}.box[1]")
+        if not (x1 > x0 and y1 > y0):
+            raise ConfigError(f"{path}.box: the second corner must be above and right of the first")
+        return Region(((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
+    poly = table["polygon"]
+    if not isinstance(poly, list) or len(poly) < 3:
+        raise ConfigError(f"{path}.polygon: expected at least 3 points [[x, y], ...]")
+    pts = tuple(_point(p, f"{path}.polygon[{k}]") for k, p in enumerate(poly))
+    area = 0.5 * sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(pts, pts[1:] + pts[:1]))
+    if abs(area) <= 0:
+        raise ConfigError(f"{path}.polygon: has zero area")
+    return Region(pts)
+
+
+def _dataclass_table(cls, table, path, checks):
+    """Read a table into a frozen dataclass, using the defaults for absent keys."""
+    names = [f.name for f in fields(cls)]
+    _check_keys(table, names, path)
+    values = {}
+    for key, value in table.items():
+        values[key] = checks[key](value, f"{path}.{key}")
+    return cls(**values)
+
+
+def _solver(table, path="solver"):
+    pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
+    frac = lambda v, p: _number(v, p, positive=True, maximum=1.0)  # noqa: E731
+    checks = {
+        "l0": pos, "dt": pos,
+        "courant": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
+        "courant_limit": frac,
+        "adapt_dt": _boolean,
+        "precision": lambda v, p: _string(v, p, ("float32", "float64")),
+        "re_number_density": lambda v, p: _number(v, p, minimum=1.2, maximum=5.0),
+        "re_laplacian": lambda v, p: _number(v, p, minimum=1.2, maximum=5.0),
+        "surface_beta": lambda v, p: _number(v, p, minimum=0.5, maximum=1.0),
+        "compressibility": lambda v, p: _number(v, p, minimum=0.0),
+        "relaxation": frac,
+        "pressure_tolerance": lambda v, p: _number(v, p, positive=True, maximum=0.1),
+        "max_pressure_iterations": lambda v, p: _number(v, p, integer=True, minimum=1),
+        "pressure_solver": lambda v, p: _string(v, p, ("auto", "one_kernel", "kernel_per_phase")),
+        "collision_distance": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
+        "collision_restitution": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
+        "max_neighbours": lambda v, p: _number(v, p, integer=True, minimum=8, maximum=512),
+    }
+    cfg = _dataclass_table(SolverConfig, table, path, checks)
+    if cfg.re_laplacian < cfg.re_number_density:
+        raise ConfigError(f"{path}.re_laplacian: must be >= re_number_density "
+                          f"({cfg.re_number_density}); got {cfg.re_laplacian}")
+    return cfg
+
+
+def _boolean(value, path):
+    if not isinstance(value, bool):
+        raise ConfigError(f"{path}: expected true or false, got {value!r}")
+    return value
+
+
+def _materials(table, path="materials"):
+    if not isinstance(table, dict) or not table:
+        raise ConfigError(f"{path}: expected at least one material table, e.g. [materials.water]")
+    out = {}
+    for name, mat in table.items():
+        _check_keys(mat, ("density", "viscosity", "phase"), f"{path}.{name}")
+        for key in ("density", "viscosity"):
+            if key not in mat:
+                raise ConfigError(f"{path}.{name}.{key}: missing (density in kg/m^3, "
+                                  f"viscosity kinematic in m^2/s)")
+        # A material called water is the liquid phase unless it says otherwise.
+        phase = _string(mat.get("phase", "water" if name == "water" else "sediment"),
+                        f"{path}.{name}.phase", ("water", "sediment"))
+        out[name] = Material(name, _number(mat["density"], f"{path}.{name}.density", positive=True),
+                             _number(mat["viscosity"], f"{path}.{name}.viscosity", minimum=0.0),
+                             phase)
+    return out
+
+
+def _list_of_tables(value, path):
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise ConfigError(f"{path}: expected an array of tables ([[{path}]])")
+    return value
+
+
+def _output(table, path="output"):
+    _check_keys(table, ("interval", "front", "bottom_pressure"), path)
+    interval = _number(table.get("interval", 0.01), f"{path}.interval", positive=True)
+    front = bottom = None
+    if "front" in table:
+        front = _dataclass_table(FrontOutput, table["front"], f"{path}.front", {
+            "origin": _number, "column_width": lambda v, p: _number(v, p, positive=True)})
+    if "bottom_pressure" in table:
+        def x_range(v, p):
+            a, b = _point(v, p)
+            if b <= a:
+                raise ConfigError(f"{p}: expected [x_min, x_max] with x_max > x_min")
+            return (a, b)
+        bottom = _dataclass_table(BottomPressureOutput, table["bottom_pressure"],
+                                  f"{path}.bottom_pressure",
+                                  {"x": x_range, "depth": lambda v, p: _number(v, p, positive=True)})
+    return OutputConfig(interval, front, bottom)
+
+
+TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",
+            "output")
+
+
+def scene_from_dict(data, source=""):
+    _check_keys(data, TOP_KEYS, "")
+    for key in ("name", "duration", "materials", "walls", "fluids"):
+        if key not in data:
+            raise ConfigError(f"{key}: missing; a scene needs {', '.join(TOP_KEYS[:1] + TOP_KEYS[2:3] + TOP_KEYS[5:8])}")
+    name = _string(data["name"], "name")
+    description = _string(data.get("description", ""), "description")
+    duration = _number(data["duration"], "duration", positive=True)
+    gravity = _point(data.get("gravity", [0.0, -9.81]), "gravity")
+    solver = _solver(data.get("solver", {}))
+    materials = _materials(data["materials"])
+    walls = tuple(_region(t, f"walls[{k}]") for k, t in enumerate(_list_of_tables(data["walls"], "walls")))
+    if not walls:
+        raise ConfigError("walls: a scene needs at least one wall region")
+    fluids = []
+    for k, t in enumerate(_list_of_tables(data["fluids"], "fluids")):
+        path = f"fluids[{k}]"
+        _check_keys(t, ("material", "box", "polygon"), path)
+        if "material" not in t:
+            raise ConfigError(f"{path}.material: missing; one of {', '.join(materials)}")
+        mat = _string(t["material"], f"{path}.material", tuple(materials))
+        fluids.append(FluidBlock(mat, _region(t, path)))
+    output = _output(data.get("output", {}))
+    scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
+                        tuple(fluids), output, source)
+    _check_geometry(scene)
+    return scene
+
+
+def _check_geometry(scene):
+    (wx0, wy0), (wx1, wy1) = tank_bounds(scene)
+    for k, block in enumerate(scene.fluids):
+        (x0, y0), (x1, y1) = block.region.bounds
+        if x0 < wx0 or x1 > wx1 or y0 < wy0:
+            raise ConfigError(f"fluids[{k}]: block [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m lies "
+                              f"outside the tank [{wx0:g}, {wx1:g}] x [{wy0:g}, ...] m")
+
+
+def tank_bounds(scene):
+    """The box spanned by the wall regions: the tank, outside which nothing may start."""
+    lows, highs = zip(*(w.bounds for w in scene.walls))
+    return (min(p[0] for p in lows), min(p[1] for p in lows)), \
+           (max(p[0] for p in highs), max(p[1] for p in highs))
+
+
+def resolve_scene_path(name_or_path):
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ConfigError(f"scene file {path} does not exist")
+        return path
+    candidate = SCENES_DIR / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        known = sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
+        raise ConfigError(f"unknown scene {name_or_path!r}{_suggest(str(name_or_path), known)}; "
+                          f"known scenes: {', '.join(known)}, or give a path to a .toml file")
+    return candidate
+
+
+def load_scene(name_or_path):
+    path = resolve_scene_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+    return scene_from_dict(data, source=str(path))

@@ -1,0 +1,69 @@
+"""Time series a scene records while it runs, each sampled at the output interval."""
+
+import numpy as np
+
+from .particles import BODY, SEDIMENT, WALL, WATER
+
+
+class SurgeFront:
+    """Distance from the back wall to the leading edge of the water: the foremost water
+    particle's centre plus half a spacing (a particle stands for an l0-wide cell, so the
+    initial column gives exactly its width)."""
+
+    name = "front"
+    header = ("t", "front")
+
+    def __init__(self, sim, cfg):
+        self.origin = cfg.origin
+        self.half = 0.5 * sim.scene.solver.l0
+        self.water = sim.layout.kind == WATER
+
+    def sample(self, t, snap):
+        return (t, float(snap["x"][self.water, 0].max() + self.half - self.origin))
+
+
+class BottomPressure:
+    """Mean pressure of the bottom wall row (centres at y = -l0/2) over an x range. MPS puts
+    p = 0 at the surface particles' centres, l0/2 below the water's top, so this row sits a
+    full depth h below that level: rho g h is its hydrostatic value."""
+
+    name = "bottom_pressure"
+    header = ("t", "p_bottom")
+
+    def __init__(self, sim, cfg):
+        lay = sim.layout
+        l0 = sim.scene.solver.l0
+        y0 = lay.x[lay.kind == WATER, 1].min() - l0
+        self.rows = np.flatnonzero((lay.kind == WALL) & (np.abs(lay.x[:, 1] - y0) < 0.25 * l0)
+                                   & (lay.x[:, 0] >= cfg.x[0]) & (lay.x[:, 0] <= cfg.x[1]))
+        if self.rows.size == 0:
+            raise ValueError("output.bottom_pressure.x: no bottom wall particle in that range")
+
+    def sample(self, t, snap):
+        return (t, float(snap["p"][self.rows].mean()))
+
+
+class Energy:
+    """Kinetic energy per unit depth of the moving particles (J/m), m = rho l0^2."""
+
+    name = "energy"
+    header = ("t", "kinetic_energy")
+
+    def __init__(self, sim):
+        lay = sim.layout
+        self.moving = np.isin(lay.kind, (WATER, SEDIMENT, BODY))
+        self.mass = sim.material_fields(lay)[0] * sim.scene.solver.l0 ** 2
+
+    def sample(self, t, snap):
+        v2 = (snap["v"][self.moving] ** 2).sum(axis=1)
+        return (t, float(0.5 * (self.mass[self.moving] * v2).sum()))
+
+
+def recorders_for(sim):
+    out = sim.scene.output
+    recs = [Energy(sim)]
+    if out.front is not None:
+        recs.append(SurgeFront(sim, out.front))
+    if out.bottom_pressure is not None:
+        recs.append(BottomPressure(sim, out.bottom_pressure))
+    return recs

@@ -1,0 +1,111 @@
+"""From a scene's regions to particles on the l0 lattice.
+
+Every particle sits on the lattice ((i + 1/2) l0, (j + 1/2) l0), so blocks, walls and bodies fit
+together without overlaps. Wall regions are filled solid; a solid site becomes a wall particle
+(pressure solved) if it touches open space, a dummy particle if it lies within the reach of the
+Laplacian radius behind that, and is dropped if deeper: the scene can draw walls as thick as it
+likes and only the layers the operators need are kept.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+
+from .config import ConfigError, tank_bounds
+from .particles import DUMMY, WALL, WATER, SEDIMENT
+
+
+@dataclass
+class Layout:
+    x: np.ndarray  # (N, 2) positions, m
+    kind: np.ndarray  # (N,) particle kind
+    material: np.ndarray  # (N,) index into materials (-1 for walls)
+    materials: list  # Material objects in index order
+    lower: tuple  # lower-left corner of the lattice box (m)
+    upper: tuple  # upper-right corner (m)
+
+
+def wall_layers(l0, re_lap):
+    """Wall + dummy layers so a wall particle has a full neighbourhood within re_lap."""
+    return 1 + int(math.floor(re_lap / l0 + 1e-9))
+
+
+def lattice(lower, upper, l0):
+    i0, j0 = math.floor(lower[0] / l0 + 1e-9), math.floor(lower[1] / l0 + 1e-9)
+    i1, j1 = math.ceil(upper[0] / l0 - 1e-9), math.ceil(upper[1] / l0 - 1e-9)
+    xs = (np.arange(i0, i1) + 0.5) * l0
+    ys = (np.arange(j0, j1) + 0.5) * l0
+    return np.meshgrid(xs, ys, indexing="xy")
+
+
+def inside(region, gx, gy):
+    path = MplPath(np.asarray(region.polygon, dtype=np.float64))
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    return path.contains_points(pts).reshape(gx.shape)
+
+
+def depth_into_solid(solid, max_depth):
+    """Chebyshev distance, in lattice steps, from each solid site to the nearest open site
+    (0 for open sites, max_depth + 1 where farther than max_depth)."""
+    depth = np.where(solid, max_depth + 1, 0)
+    reached = ~solid
+    for d in range(1, max_depth + 1):
+        grown = reached.copy()
+        grown[1:, :] |= reached[:-1, :]
+        grown[:-1, :] |= reached[1:, :]
+        grown[:, 1:] |= grown[:, :-1].copy()
+        grown[:, :-1] |= grown[:, 1:].copy()
+        newly = grown & ~reached
+        depth[newly] = d
+        reached = grown
+    return depth
+
+
+def phase_kind(material):
+    return WATER if material.phase == "water" else SEDIMENT
+
+
+def build_layout(scene):
+    s = scene.solver
+    l0 = s.l0
+    lower, upper = tank_bounds(scene)
+    gx, gy = lattice(lower, upper, l0)
+    if gx.size > 50_000_000:
+        raise ConfigError(f"solver.l0: {l0:g} m makes {gx.size:,} lattice sites in the tank; "
+                          f"choose a coarser spacing")
+    solid = np.zeros(gx.shape, dtype=bool)
+    for wall in scene.walls:
+        solid |= inside(wall, gx, gy)
+    layers = wall_layers(l0, s.re_laplacian * l0)
+    depth = depth_into_solid(solid, layers)
+
+    owner = np.full(gx.shape, -1, dtype=np.int64)
+    materials = list(scene.materials.values())
+    index = {m.name: k for k, m in enumerate(materials)}
+    for k, block in enumerate(scene.fluids):
+        mask = inside(block.region, gx, gy) & ~solid
+        if not mask.any():
+            raise ConfigError(f"fluids[{k}]: contains no open lattice site at l0 = {l0:g} m "
+                              f"(too small, or entirely inside a wall)")
+        clash = mask & (owner >= 0)
+        if clash.any():
+            other = int(owner[clash][0])
+            raise ConfigError(f"fluids[{k}]: overlaps fluids[{other}]")
+        owner[mask] = k
+
+    fluid_sites = owner >= 0
+    xs, ks, ms = [], [], []
+    order = np.argsort(owner[fluid_sites], kind="stable")
+    fx, fy = gx[fluid_sites][order], gy[fluid_sites][order]
+    fmat = np.array([index[scene.fluids[o].material] for o in owner[fluid_sites][order]], dtype=np.int64)
+    xs.append(np.column_stack([fx, fy]))
+    ks.append(np.array([phase_kind(materials[m]) for m in fmat], dtype=np.int32))
+    ms.append(fmat)
+    for kind, mask in ((WALL, depth == 1), (DUMMY, (depth >= 2) & (depth <= layers))):
+        xs.append(np.column_stack([gx[mask], gy[mask]]))
+        ks.append(np.full(mask.sum(), kind, dtype=np.int32))
+        ms.append(np.full(mask.sum(), -1, dtype=np.int64))
+    return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), materials,
+                  lower, upper)

@@ -1,0 +1,197 @@
+"""MPS operators (Koshizuka & Oka 1996) and the explicit and correction stages built on them.
+
+Weight w(r) = re/r - 1 for r < re. ``n0`` and ``lambda`` come from a full interior lattice of
+spacing l0 (SPEC 3), so a particle with a complete neighbourhood sees exactly n0.
+"""
+
+import math
+from dataclasses import dataclass
+
+import taichi as ti
+
+from .particles import BODY, DIM, DUMMY, REMOVED, SEDIMENT, WALL, WATER, is_moving
+
+
+def lattice_constants(re, l0):
+    """(n0, lambda) of a square lattice of spacing l0 for radius re."""
+    reach = int(math.ceil(re / l0)) + 1
+    n0 = 0.0
+    wr2 = 0.0
+    for a in range(-reach, reach + 1):
+        for b in range(-reach, reach + 1):
+            if a == 0 and b == 0:
+                continue
+            r = l0 * math.hypot(a, b)
+            if r < re:
+                w = re / r - 1.0
+                n0 += w
+                wr2 += w * r * r
+    return n0, wr2 / n0
+
+
+@dataclass(frozen=True)
+class MPSConstants:
+    l0: float
+    re_n: float  # radius for number density and gradient
+    re_lap: float  # radius for the Laplacian (viscosity and pressure Poisson equation)
+    n0: float
+    n0_lap: float
+    lam: float
+
+    @classmethod
+    def for_spacing(cls, l0, re_n_factor, re_lap_factor):
+        re_n = re_n_factor * l0
+        re_lap = re_lap_factor * l0
+        n0, _ = lattice_constants(re_n, l0)
+        n0_lap, lam = lattice_constants(re_lap, l0)
+        return cls(l0, re_n, re_lap, n0, n0_lap, lam)
+
+
+@ti.func
+def weight(r, re):
+    w = 0.0
+    if r < re and r > 0:
+        w = re / r - 1.0
+    return w
+
+
+@ti.func
+def harmonic_mean(a, b):
+    m = 0.0
+    if a + b > 0:
+        m = 2.0 * a * b / (a + b)
+    return m
+
+
+@ti.func
+def pair_viscosity(kind_j, mu_i, mu_j):
+    """Dynamic viscosity of a pair: the harmonic mean between fluids (a thin slow layer of a
+    viscous phase dominates, as in series resistances); a fixed wall takes the fluid's own."""
+    mu = mu_i
+    if is_moving(kind_j):
+        mu = harmonic_mean(mu_i, mu_j)
+    return mu
+
+
+@ti.data_oriented
+class MPSStages:
+    """The MPS stages of one step (SPEC 5, steps 1, 3 and 5) on a particle store."""
+
+    def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution):
+        self.pt = particles
+        self.cells = cells
+        self.c = constants
+        self.gravity = ti.Vector([float(gravity[0]), float(gravity[1])])
+        self.collision_distance = float(collision_distance)
+        self.collision_restitution = float(collision_restitution)
+        self.u_max = ti.field(particles.real, ())
+
+    @ti.kernel
+    def apply_viscosity_and_gravity(self, dt: ti.template()):
+        """u* = u + dt (mu/rho lap u + g), then r* = r + dt u* (SPEC 5.1)."""
+        coef = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
+        for i in self.pt.x:
+            acc = ti.Vector.zero(self.pt.real, DIM)
+            if is_moving(self.pt.kind[i]):
+                xi = self.pt.x[i]
+                vi = self.pt.v[i]
+                mui = self.pt.mu[i]
+                lap = ti.Vector.zero(self.pt.real, DIM)
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    r = (self.pt.x[j] - xi).norm()
+                    mu = pair_viscosity(self.pt.kind[j], mui, self.pt.mu[j])
+                    lap += mu * (self.pt.v[j] - vi) * weight(r, self.c.re_lap)
+                acc = coef * lap / self.pt.rho[i] + self.gravity
+            self.pt.dv[i] = acc
+        for i in self.pt.x:
+            if is_moving(self.pt.kind[i]):
+                self.pt.v[i] += dt[None] * self.pt.dv[i]
+                self.pt.x[i] += dt[None] * self.pt.v[i]
+
+    @ti.kernel
+    def separate_close_pairs(self, dt: ti.template()):
+        """Koshizuka's collision model: pairs of moving particles closer than the collision
+        distance that still approach exchange the approaching part of their normal velocity
+        as an inelastic collision of equal-volume spheres. Keeps particles from clumping where
+        the pressure solve is noisy (free surface splashes)."""
+        dist = self.collision_distance
+        e = self.collision_restitution
+        for i in self.pt.x:
+            dvi = ti.Vector.zero(self.pt.real, DIM)
+            kind_i = self.pt.kind[i]
+            if is_moving(kind_i) and kind_i != BODY:
+                xi = self.pt.x[i]
+                vi = self.pt.v[i]
+                mi = self.pt.rho[i]
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    if self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT:
+                        d = self.pt.x[j] - xi
+                        r = d.norm()
+                        if 0 < r < dist:
+                            nrm = d / r
+                            approach = (vi - self.pt.v[j]).dot(nrm)
+                            if approach > 0:
+                                mj = self.pt.rho[j]
+                                dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
+            self.pt.dv[i] = dvi
+        for i in self.pt.x:
+            kind_i = self.pt.kind[i]
+            if is_moving(kind_i) and kind_i != BODY:
+                self.pt.v[i] += self.pt.dv[i]
+                self.pt.x[i] += dt[None] * self.pt.dv[i]
+
+    @ti.kernel
+    def compute_number_density(self, beta: ti.f64):
+        """n*_i and the free-surface flag n*_i < beta n0 (SPEC 5.3)."""
+        for i in self.pt.x:
+            kind = self.pt.kind[i]
+            if kind != DUMMY and kind != REMOVED:
+                xi = self.pt.x[i]
+                n = 0.0
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    n += weight((self.pt.x[j] - xi).norm(), self.c.re_n)
+                self.pt.n[i] = n
+                self.pt.surface[i] = 1 if n < beta * self.c.n0 else 0
+            else:
+                self.pt.surface[i] = 0
+
+    @ti.kernel
+    def correct_by_pressure_gradient(self, dt: ti.template()):
+        """u' = -(dt/rho_i) <grad p>_i with the minimum-pressure form; u += u', r += dt u'
+        (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum."""
+        coef = DIM / self.c.n0
+        for i in self.pt.x:
+            grad = ti.Vector.zero(self.pt.real, DIM)
+            if is_moving(self.pt.kind[i]):
+                xi = self.pt.x[i]
+                p_min = self.pt.p[i]
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    if self.pt.kind[j] <= WALL:
+                        if (self.pt.x[j] - xi).norm() < self.c.re_n:
+                            p_min = ti.min(p_min, self.pt.p[j])
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    if self.pt.kind[j] <= WALL:
+                        d = self.pt.x[j] - xi
+                        r2 = d.dot(d)
+                        w = weight(ti.sqrt(r2), self.c.re_n)
+                        if w > 0:
+                            grad += (self.pt.p[j] - p_min) / r2 * d * w
+                grad *= coef
+            self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
+        for i in self.pt.x:
+            if is_moving(self.pt.kind[i]):
+                self.pt.v[i] += self.pt.dv[i]
+                self.pt.x[i] += dt[None] * self.pt.dv[i]
+
+    @ti.kernel
+    def max_speed(self) -> ti.f64:
+        self.u_max[None] = 0.0
+        for i in self.pt.x:
+            if is_moving(self.pt.kind[i]):
+                ti.atomic_max(self.u_max[None], self.pt.v[i].norm())
+        return self.u_max[None]

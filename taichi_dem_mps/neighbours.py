@@ -1,0 +1,116 @@
+"""Neighbour search: a cell-linked list built in kernels (counting sort + prefix sum).
+
+The library prefix sum does not run on the CPU backend (SPEC 9), so the scan over cells is a
+serial loop inside a kernel: there are few cells (O(N / particles-per-cell)), far fewer than
+particles. Each particle then gets an explicit list of the particles within ``radius``; every
+stage reads that list and applies its own, smaller cut-off.
+
+Cells are ``radius`` wide, so any pair within ``radius`` lies in the same or an adjacent cell.
+Particles outside the grid are clamped into the edge cells: clamping never increases the
+cell-index distance of two particles, so no pair is lost (escapes are caught elsewhere).
+"""
+
+import math
+
+import taichi as ti
+
+from .particles import DUMMY, REMOVED
+
+
+@ti.data_oriented
+class CellList:
+    def __init__(self, particles, lower, upper, radius, max_neighbours=64):
+        self.particles = particles
+        self.radius = float(radius)
+        self.max_neighbours = int(max_neighbours)
+        self.lower = ti.Vector([float(lower[0]), float(lower[1])])
+        self.nx = max(1, int(math.ceil((upper[0] - lower[0]) / radius)))
+        self.ny = max(1, int(math.ceil((upper[1] - lower[1]) / radius)))
+        n = particles.n_particles
+        n_cells = self.nx * self.ny
+        self.cell_of = ti.field(ti.i32, n)
+        self.cell_count = ti.field(ti.i32, n_cells)
+        self.cell_start = ti.field(ti.i32, n_cells + 1)
+        self.cell_fill = ti.field(ti.i32, n_cells)
+        self.sorted = ti.field(ti.i32, n)
+        self.nbr = ti.field(ti.i32, (n, self.max_neighbours))
+        self.nbr_count = ti.field(ti.i32, n)
+        self.overflow = ti.field(ti.i32, ())
+
+    @ti.func
+    def cell_coords(self, x):
+        c = ti.floor((x - self.lower) / self.radius, ti.i32)
+        return ti.Vector([ti.math.clamp(c[0], 0, self.nx - 1), ti.math.clamp(c[1], 0, self.ny - 1)])
+
+    @ti.kernel
+    def count_particles_per_cell(self):
+        for c in self.cell_count:
+            self.cell_count[c] = 0
+        for i in self.cell_of:
+            if self.particles.kind[i] != REMOVED:
+                c = self.cell_coords(self.particles.x[i])
+                cid = c[1] * self.nx + c[0]
+                self.cell_of[i] = cid
+                ti.atomic_add(self.cell_count[cid], 1)
+            else:
+                self.cell_of[i] = -1
+
+    @ti.kernel
+    def scan_cells(self):
+        self.cell_start[0] = 0
+        ti.loop_config(serialize=True)
+        for c in range(self.nx * self.ny):
+            self.cell_start[c + 1] = self.cell_start[c] + self.cell_count[c]
+            self.cell_fill[c] = self.cell_start[c]
+
+    @ti.kernel
+    def scatter_to_cells(self):
+        for i in self.cell_of:
+            cid = self.cell_of[i]
+            if cid >= 0:
+                slot = ti.atomic_add(self.cell_fill[cid], 1)
+                self.sorted[slot] = i
+
+    @ti.kernel
+    def gather_neighbours(self):
+        r2 = self.radius * self.radius
+        self.overflow[None] = 0
+        for i in self.nbr_count:
+            count = 0
+            kind = self.particles.kind[i]
+            if kind != DUMMY and kind != REMOVED:
+                xi = self.particles.x[i]
+                ci = self.cell_coords(xi)
+                for dx, dy in ti.ndrange((-1, 2), (-1, 2)):
+                    cx = ci[0] + dx
+                    cy = ci[1] + dy
+                    if 0 <= cx < self.nx and 0 <= cy < self.ny:
+                        cid = cy * self.nx + cx
+                        for s in range(self.cell_start[cid], self.cell_start[cid + 1]):
+                            j = self.sorted[s]
+                            if j != i:
+                                d = self.particles.x[j] - xi
+                                if d.dot(d) < r2:
+                                    if count < self.max_neighbours:
+                                        self.nbr[i, count] = j
+                                    count += 1
+            if count > self.max_neighbours:
+                ti.atomic_max(self.overflow[None], count)
+                count = self.max_neighbours
+            self.nbr_count[i] = count
+
+    def build(self):
+        """Rebuild every list; raises if a particle has more neighbours than the list holds."""
+        self.count_particles_per_cell()
+        self.scan_cells()
+        self.scatter_to_cells()
+        self.gather_neighbours()
+        worst = self.overflow[None]
+        if worst:
+            raise NeighbourOverflow(
+                f"a particle has {worst} neighbours within {self.radius:.4g} m, more than the "
+                f"{self.max_neighbours} the list holds: particles are piling on top of each other")
+
+
+class NeighbourOverflow(RuntimeError):
+    pass

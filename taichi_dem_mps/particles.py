@@ -1,0 +1,87 @@
+"""The particle store: structure-of-arrays Taichi fields grouped by role.
+
+- state (changes every step): position ``x``, velocity ``v``, pressure ``p``, number density ``n``,
+  free-surface flag ``surface``;
+- material (fixed at build): ``kind``, density ``rho`` (kg/m^3), dynamic viscosity ``mu`` (Pa s),
+  ``body`` (rigid-body id, -1 if none);
+- scratch for the stages (``dv``: a velocity increment each stage writes before it is applied, so
+  every particle reads its neighbours' old state).
+"""
+
+import numpy as np
+import taichi as ti
+
+# Particle kinds (SPEC section 2).
+WATER = 0
+SEDIMENT = 1  # sediment fluid: the solid phase as a heavy fluid (two-fluid model)
+BODY = 2  # member of a rigid body (cobble, gravel)
+WALL = 3  # fixed, pressure solved
+DUMMY = 4  # fixed, behind walls: number density only
+REMOVED = 5  # taken out of the flow (e.g. a gate after it opens); ignored by every stage
+
+KIND_NAMES = {WATER: "water", SEDIMENT: "sediment", BODY: "body", WALL: "wall", DUMMY: "dummy",
+              REMOVED: "removed"}
+
+DIM = 2
+
+
+@ti.func
+def is_moving(kind):
+    return kind == WATER or kind == SEDIMENT or kind == BODY
+
+
+@ti.func
+def is_fixed_solid(kind):
+    return kind == WALL or kind == DUMMY
+
+
+@ti.func
+def takes_pressure(kind):
+    """Particles whose pressure is solved (SPEC 5.4: all non-dummy particles)."""
+    return kind <= WALL
+
+
+@ti.data_oriented
+class Particles:
+    def __init__(self, n, real):
+        self.n_particles = int(n)
+        self.real = real
+        # state
+        self.x = ti.Vector.field(DIM, real, n)
+        self.v = ti.Vector.field(DIM, real, n)
+        self.p = ti.field(real, n)
+        self.n = ti.field(real, n)
+        self.surface = ti.field(ti.i32, n)
+        # material
+        self.kind = ti.field(ti.i32, n)
+        self.rho = ti.field(real, n)
+        self.mu = ti.field(real, n)
+        self.body = ti.field(ti.i32, n)
+        # scratch
+        self.dv = ti.Vector.field(DIM, real, n)
+
+    def load(self, x, v, kind, rho, mu, body):
+        np_real = np.float64 if self.real == ti.f64 else np.float32
+        self.x.from_numpy(np.ascontiguousarray(x, dtype=np_real))
+        self.v.from_numpy(np.ascontiguousarray(v, dtype=np_real))
+        self.kind.from_numpy(np.ascontiguousarray(kind, dtype=np.int32))
+        self.rho.from_numpy(np.ascontiguousarray(rho, dtype=np_real))
+        self.mu.from_numpy(np.ascontiguousarray(mu, dtype=np_real))
+        self.body.from_numpy(np.ascontiguousarray(body, dtype=np.int32))
+        self.p.fill(0)
+        self.n.fill(0)
+        self.surface.fill(0)
+
+    def snapshot(self):
+        """Numpy copies of everything a checkpoint, a frame or a test needs."""
+        return {
+            "x": self.x.to_numpy().astype(np.float64),
+            "v": self.v.to_numpy().astype(np.float64),
+            "p": self.p.to_numpy().astype(np.float64),
+            "n": self.n.to_numpy().astype(np.float64),
+            "surface": self.surface.to_numpy(),
+            "kind": self.kind.to_numpy(),
+            "rho": self.rho.to_numpy().astype(np.float64),
+            "mu": self.mu.to_numpy().astype(np.float64),
+            "body": self.body.to_numpy(),
+        }

@@ -1,0 +1,44 @@
+"""Plots of recorded series against their references (matplotlib, Agg: no display needed)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .references import dimensionless_front, front_error, martin_moyce_front  # noqa: E402
+
+
+def plot_front(path, t, front, a, g):
+    T, Z = dimensionless_front(t, front, a, g)
+    T_exp, Z_exp = martin_moyce_front(2)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(T, Z, "-", color="tab:blue", label="taichi-dem-mps")
+    ax.plot(T_exp, Z_exp, "o", color="k", mfc="none", label="Martin & Moyce (1952), $n^2=2$")
+    try:
+        ax.set_title(f"dam-break surge front (RMS rel. error {100 * front_error(t, front, a, g):.1f} %)")
+    except ValueError:
+        ax.set_title("dam-break surge front")
+    ax.set_xlabel(r"$T = t\,\sqrt{2g/a}$")
+    ax.set_ylabel(r"$Z = x/a$")
+    ax.set_xlim(0, max(3.5, float(np.max(T))))
+    ax.set_ylim(1, 4.2)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_bottom_pressure(path, t, p, rho, g, h):
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(t, p, "-", color="tab:blue", lw=1, label="bottom wall row, mean")
+    ax.axhline(rho * g * h, color="k", ls="--", label=r"$\rho g h$")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("pressure (Pa)")
+    ax.set_title("still water: bottom pressure")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,176 @@
+"""The simulation: a particle store and the stages a scene needs, stepped in time.
+
+One step (SPEC 5): explicit viscosity and gravity, Koshizuka's collision model, neighbour search
+on r*, number density and free surface, pressure Poisson equation, pressure-gradient correction.
+The neighbour list built on r* is reused by the next step's explicit stage: particles move far
+less than the list radius per step, and the operators apply their own cut-offs.
+"""
+
+import time
+from collections import OrderedDict
+
+import numpy as np
+import taichi as ti
+
+from . import runtime
+from .geometry import build_layout
+from .mps import MPSConstants, MPSStages
+from .neighbours import CellList
+from .particles import DUMMY, KIND_NAMES, WALL, WATER, SEDIMENT, BODY, Particles
+from .pressure import PressureSolver
+
+
+class StepLimitError(RuntimeError):
+    """A fixed time step breaks a stability limit and the scene forbids adapting it."""
+
+
+class StageProfile:
+    """Wall time and call count of each stage (CPU kernels run synchronously, so a
+    perf_counter around the launch measures the work)."""
+
+    def __init__(self):
+        self.stages = OrderedDict()
+
+    def run(self, name, fn, *args):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        entry = self.stages.setdefault(name, [0, 0.0])
+        entry[0] += 1
+        entry[1] += time.perf_counter() - t0
+        return out
+
+    def as_dict(self):
+        return {name: {"calls": c, "seconds": round(s, 6)} for name, (c, s) in self.stages.items()}
+
+
+class Simulation:
+    def __init__(self, scene, arch="cpu", threads=None):
+        self.scene = scene
+        s = scene.solver
+        self.real = runtime.init(arch, s.precision, threads)
+        self.layout = build_layout(scene)
+        lay = self.layout
+        n = len(lay.kind)
+        rho, mu = self.material_fields(lay)
+        self.particles = Particles(n, self.real)
+        self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu,
+                            np.full(n, -1, dtype=np.int32))
+        self.constants = MPSConstants.for_spacing(s.l0, s.re_number_density, s.re_laplacian)
+        # The grid spans the tank and room above it for splashes; anything beyond is clamped.
+        height = lay.upper[1] - lay.lower[1]
+        self.cells = CellList(self.particles, lay.lower, (lay.upper[0], lay.upper[1] + 0.5 * height),
+                              self.constants.re_lap, s.max_neighbours)
+        self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
+                             s.collision_distance * s.l0, s.collision_restitution)
+        self.pressure = PressureSolver(self.particles, self.cells, self.constants,
+                                       s.compressibility, s.relaxation, s.pressure_tolerance,
+                                       s.max_pressure_iterations, self.reference_density(lay),
+                                       self.pressure_in_one_kernel(arch, n))
+        self.dt = ti.field(self.real, ())
+        self.t = 0.0
+        self.steps = 0
+        self.reduced_steps = 0
+        self.dt_min = float("inf")
+        self.dt_max = 0.0
+        self.pressure_iterations = 0
+        self.profile = StageProfile()
+        self.profile.run("neighbour_search", self.cells.build)
+
+    # Below this many particles a CPU solve is launch-bound and the serial one-kernel CG is
+    # faster than parallel kernels per phase (measured: python -m taichi_dem_mps.bench mps).
+    ONE_KERNEL_MAX_PARTICLES = 20000
+
+    def pressure_in_one_kernel(self, arch, n):
+        choice = self.scene.solver.pressure_solver
+        if choice == "auto":
+            return arch == "cpu" and n <= self.ONE_KERNEL_MAX_PARTICLES
+        return choice == "one_kernel"
+
+    @staticmethod
+    def material_fields(lay):
+        n = len(lay.kind)
+        rho = np.zeros(n)
+        mu = np.zeros(n)
+        for k, mat in enumerate(lay.materials):
+            sel = lay.material == k
+            rho[sel] = mat.density
+            mu[sel] = mat.density * mat.viscosity
+        fixed = lay.material < 0
+        rho[fixed] = Simulation.reference_density(lay)
+        return rho, mu
+
+    @staticmethod
+    def reference_density(lay):
+        """Density a fixed wall stands for where two walls pair in the PPE: the lightest
+        fluid's (walls next to heavier fluid pair with that fluid's own density)."""
+        return min((m.density for m in lay.materials), default=1000.0)
+
+    # ------------------------------------------------------------------ time step
+    def stable_dt(self, u_max):
+        """The step to take now, from the scene's dt / Courant setting and the limits."""
+        s = self.scene.solver
+        dt = s.dt
+        if s.courant > 0 and u_max > 0:
+            dt = min(dt, s.courant * s.l0 / u_max)
+        limit, why = self.step_limit(u_max)
+        if dt > limit:
+            if not s.adapt_dt:
+                raise StepLimitError(
+                    f"solver.dt = {dt:.3g} s breaks the {why} ({limit:.3g} s at t = {self.t:.4f} s); "
+                    f"lower solver.dt, set solver.courant, or allow solver.adapt_dt")
+            dt = limit
+            self.reduced_steps += 1
+        return dt
+
+    def step_limit(self, u_max):
+        """Largest stable step: Courant limit of the particle motion, and the explicit
+        viscous limit lambda / (4 d nu_max) of the MPS Laplacian (forward Euler on a lattice
+        whose largest eigenvalue is 4 d nu / lambda)."""
+        s = self.scene.solver
+        limits = []
+        if u_max > 0:
+            limits.append((s.courant_limit * s.l0 / u_max, f"Courant limit {s.courant_limit:g}"))
+        nu_max = max((m.viscosity for m in self.layout.materials), default=0.0)
+        if nu_max > 0:
+            limits.append((self.constants.lam / (4 * 2 * nu_max), "explicit viscous limit"))
+        return min(limits, default=(float("inf"), ""))
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, remaining=None):
+        """One MPS step; ``remaining`` (s) to the next output time shortens the step to land
+        on it, splitting the last stretch in two rather than leaving a sliver of a step."""
+        u_max = self.profile.run("max_speed", self.mps.max_speed)
+        dt = self.stable_dt(u_max)
+        if remaining is not None:
+            if remaining <= dt:
+                dt = remaining
+            elif remaining < 2 * dt:
+                dt = 0.5 * remaining
+        self.dt[None] = dt
+        run = self.profile.run
+        run("viscosity_gravity", self.mps.apply_viscosity_and_gravity, self.dt)
+        if self.scene.solver.collision_distance > 0:
+            run("collision", self.mps.separate_close_pairs, self.dt)
+        run("neighbour_search", self.cells.build)
+        run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
+        self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
+        run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
+        self.t += dt
+        self.steps += 1
+        self.dt_min = min(self.dt_min, dt)
+        self.dt_max = max(self.dt_max, dt)
+        return dt
+
+    def advance_to(self, t_target):
+        """Step until t_target, landing on it exactly (the last step is shortened)."""
+        while self.t < t_target - 1e-12:
+            self.step(remaining=t_target - self.t)
+
+    # ------------------------------------------------------------------ reporting
+    def counts(self):
+        kinds = self.layout.kind
+        return {KIND_NAMES[k]: int((kinds == k).sum()) for k in (WATER, SEDIMENT, BODY, WALL, DUMMY)}
+
+    def settings(self):
+        from dataclasses import asdict
+        return asdict(self.scene.solver)
