@@ -107,24 +107,26 @@ def output_times(duration, interval):
 
 def simulate(sim, recorders, frames, duration, interval, progress):
     """Step to the end, sampling every recorder at each output time and rendering frames at
-    theirs; returns the series {name: rows}."""
-    series = {r.name: [r.sample(0.0, sim.particles.snapshot())] for r in recorders}
+    theirs (at the first step that reaches the time: steps are not shortened to land on it);
+    returns the series {name: rows}."""
+    snap = sim.particles.snapshot()
+    series = {r.name: [r.sample(0.0, snap)] for r in recorders}
     frame_queue = list(frames.times) if frames else []
-    if frames:
-        frames.render(sim, 0.0)
-        frame_queue = [t for t in frame_queue if t > 1e-12]
     sample_queue = output_times(duration, interval)
     while sample_queue or frame_queue:
-        t_next = min(sample_queue[:1] + frame_queue[:1])
-        sim.advance_to(t_next)
-        snap = sim.particles.snapshot()
-        if sample_queue and abs(sample_queue[0] - t_next) < 1e-12:
-            sample_queue.pop(0)
+        due = lambda queue: bool(queue) and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt  # noqa: E731
+        if due(frame_queue):
+            frames.render(sim.t, snap)
+            while due(frame_queue):
+                frame_queue.pop(0)
+        if due(sample_queue):
             for r in recorders:
                 series[r.name].append(r.sample(sim.t, snap))
-        if frame_queue and abs(frame_queue[0] - t_next) < 1e-12:
-            frame_queue.pop(0)
-            frames.render(sim, sim.t, snap)
+            while due(sample_queue):
+                sample_queue.pop(0)
+        if sample_queue or frame_queue:
+            sim.advance_to(min(sample_queue[:1] + frame_queue[:1]))
+            snap = sim.particles.snapshot()
         progress.update(sim.t, sim.steps)
     return series
 
@@ -138,9 +140,8 @@ class Frames:
         self.view = view
         self.l0 = l0
 
-    def render(self, sim, t, snap=None):
+    def render(self, t, snap):
         from .render import render_frame
-        snap = snap if snap is not None else sim.particles.snapshot()
         self.writer.append(render_frame(snap, self.view, t=t, size=(960, 480), l0=self.l0))
 
 

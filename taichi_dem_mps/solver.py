@@ -136,16 +136,9 @@ class Simulation:
         return min(limits, default=(float("inf"), ""))
 
     # ------------------------------------------------------------------ stepping
-    def step(self, remaining=None):
-        """One MPS step; ``remaining`` (s) to the next output time shortens the step to land
-        on it, splitting the last stretch in two rather than leaving a sliver of a step."""
+    def step(self):
         u_max = self.profile.run("max_speed", self.mps.max_speed)
         dt = self.stable_dt(u_max)
-        if remaining is not None:
-            if remaining <= dt:
-                dt = remaining
-            elif remaining < 2 * dt:
-                dt = 0.5 * remaining
         self.dt[None] = dt
         run = self.profile.run
         run("viscosity_gravity", self.mps.apply_viscosity_and_gravity, self.dt)
@@ -162,9 +155,11 @@ class Simulation:
         return dt
 
     def advance_to(self, t_target):
-        """Step until t_target, landing on it exactly (the last step is shortened)."""
-        while self.t < t_target - 1e-12:
-            self.step(remaining=t_target - self.t)
+        """Step until t_target is reached or passed. Steps are never shortened to land on it:
+        the density-error source scales with 1/dt^2, so a sudden shorter step kicks the
+        pressure (measured: a halved step doubled the still-water bottom pressure)."""
+        while self.t < t_target - 1e-9 * self.scene.solver.dt:
+            self.step()
 
     # ------------------------------------------------------------------ reporting
     def counts(self):

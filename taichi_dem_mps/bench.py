@@ -1,0 +1,62 @@
+"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps [options]``.
+
+``mps``: the dam break at several spacings, the time step fixed at --dt where the Courant limit
+allows (steps past it are shortened and counted). Prints particles, steps per second, us per
+particle-step, pressure-solver iterations and share of the step, and wall time per simulated
+second. Timings exclude building and the first (compiling) step.
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+from .config import load_scene
+from .solver import Simulation, StageProfile
+
+
+def machine():
+    return f"{platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} {platform.python_version()}"
+
+
+def bench_mps(args):
+    print(f"# dam_break, {args.duration:g} s simulated, dt = {args.dt:g} s (Courant-limited), "
+          f"arch {args.arch}, threads {args.threads or 'all'}, {args.precision}, machine: {machine()}")
+    header = ("l0_m", "particles", "steps", "reduced", "steps_per_s", "us_per_particle_step",
+              "cg_iters_per_step", "pressure_share", "wall_s_per_sim_s")
+    print(" ".join(f"{h:>20}" for h in header))
+    for l0 in args.l0:
+        scene = load_scene("dam_break").with_solver(l0=l0, dt=args.dt, precision=args.precision)
+        sim = Simulation(scene, arch=args.arch, threads=args.threads)
+        sim.step()  # compiles every kernel
+        sim.profile = StageProfile()
+        steps0, it0, red0 = sim.steps, sim.pressure_iterations, sim.reduced_steps
+        t0 = time.perf_counter()
+        sim.advance_to(args.duration)
+        wall = time.perf_counter() - t0
+        steps = sim.steps - steps0
+        n = sim.particles.n_particles
+        pressure = sim.profile.stages["pressure_solve"][1]
+        row = (l0, n, steps, sim.reduced_steps - red0, steps / wall, 1e6 * wall / (steps * n),
+               (sim.pressure_iterations - it0) / steps, pressure / wall, wall / (sim.t - scene.solver.dt))
+        print(" ".join(f"{v:>20.4g}" if isinstance(v, float) else f"{v:>20}" for v in row), flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.bench")
+    sub = ap.add_subparsers(dest="what", required=True)
+    mps = sub.add_parser("mps", help="MPS core cost on the dam break at several spacings")
+    mps.add_argument("--l0", type=float, nargs="+", default=[0.01, 0.005, 0.0025])
+    mps.add_argument("--dt", type=float, default=1e-3)
+    mps.add_argument("--duration", type=float, default=1.0)
+    mps.add_argument("--precision", choices=("float32", "float64"), default="float64")
+    mps.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    mps.add_argument("--threads", type=int)
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    {"mps": bench_mps}[args.what](args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

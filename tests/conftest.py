@@ -1,0 +1,27 @@
+import pytest
+
+from taichi_dem_mps import runtime
+
+
+@pytest.fixture(params=["float32", "float64"])
+def precision(request):
+    return request.param
+
+
+def scene_dict(**solver):
+    """A closed box tank 0.4 m x 0.4 m with a water block filling its lower 0.3 m."""
+    return {
+        "name": "box",
+        "duration": 0.1,
+        "solver": {"l0": 0.01, "dt": 1e-3, **solver},
+        "materials": {"water": {"density": 1000.0, "viscosity": 1e-6}},
+        "walls": [{"polygon": [[-0.1, -0.1], [0.5, -0.1], [0.5, 0.5], [0.4, 0.5], [0.4, 0.0],
+                               [0.0, 0.0], [0.0, 0.5], [-0.1, 0.5]]}],
+        "fluids": [{"material": "water", "box": [[0.0, 0.0], [0.4, 0.3]]}],
+    }
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _taichi_quiet():
+    yield
+    runtime.reset()

@@ -1,0 +1,70 @@
+"""A scene the program cannot run stops with one clear message naming the key, exit code 2,
+no traceback, and nothing written."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from taichi_dem_mps.config import ConfigError, load_scene
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def mutate(text, old, new):
+    assert old in text, f"test setup: {old!r} not in the scene"
+    return text.replace(old, new, 1)
+
+
+CASES = {
+    "unknown key": (("l0 = 0.01", "l0 = 0.01\nlzero = 0.02"), "solver.lzero"),
+    "misspelt key suggests": (("dt = 1e-3", "dtt = 1e-3"), "did you mean 'dt'"),
+    "missing value": (("density = 1000.0  # kg/m^3", ""), "materials.water.density"),
+    "non-positive l0": (("l0 = 0.01", "l0 = -0.01"), "solver.l0"),
+    "zero dt": (("dt = 1e-3", "dt = 0.0"), "solver.dt"),
+    "wrong type": (("dt = 1e-3", 'dt = "fast"'), "solver.dt"),
+    "block outside the tank": (("box = [[0.0, 0.0], [0.25, 0.5]]", "box = [[0.9, 0.0], [1.5, 0.5]]"),
+                               "fluids[0]"),
+    "unknown material": (('material = "water"', 'material = "mud"'), "fluids[0].material"),
+    "not toml": (("[solver]", "[solver"), "not valid TOML"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
+    (old, new), needle = CASES[case]
+    path = tmp_path / "scene.toml"
+    path.write_text(mutate((SCENES / "dam_break.toml").read_text(), old, new))
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
+        load_scene(path)
+
+
+@pytest.mark.parametrize("case", ["unknown key", "non-positive l0", "block outside the tank"])
+def test_cli_exits_2_with_a_message_and_writes_nothing(case, tmp_path):
+    (old, new), needle = CASES[case]
+    path = tmp_path / "scene.toml"
+    path.write_text(mutate((SCENES / "dam_break.toml").read_text(), old, new))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert needle in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [path], "nothing but the scene file may be left behind"
+
+
+@pytest.mark.parametrize("flag", [["--l0", "0"], ["--dt", "-1e-3"], ["--duration", "nan"]])
+def test_cli_flags_are_checked(flag, tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", "dam_break", "--out", str(out), *flag],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert flag[0] in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_unknown_scene_name_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="known scenes: .*dam_break"):
+        load_scene("dam_brake")

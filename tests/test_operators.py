@@ -1,0 +1,83 @@
+"""MPS operators on a lattice, through the stages that use them: the pressure gradient of the
+correction step, the Laplacian of the viscosity step and of the pressure Poisson matrix."""
+
+import numpy as np
+import pytest
+
+from taichi_dem_mps.config import scene_from_dict
+from taichi_dem_mps.particles import WATER
+from taichi_dem_mps.solver import Simulation
+
+from conftest import scene_dict
+
+
+def build(precision, **solver):
+    data = scene_dict(precision=precision, **solver)
+    data["gravity"] = [0.0, 0.0]
+    sim = Simulation(scene_from_dict(data))
+    sim.dt[None] = 1.0
+    return sim
+
+
+def interior(sim, margin=5):
+    """Water particles at least ``margin`` spacings from walls and the free surface."""
+    x = sim.layout.x
+    l0 = sim.scene.solver.l0
+    return np.flatnonzero((sim.layout.kind == WATER) & (x[:, 0] > margin * l0)
+                          & (x[:, 0] < 0.4 - margin * l0) & (x[:, 1] > margin * l0)
+                          & (x[:, 1] < 0.3 - margin * l0))
+
+
+def test_gradient_of_linear_field(precision):
+    sim = build(precision)
+    x = sim.layout.x
+    a = np.array([300.0, -1200.0])  # Pa/m
+    p = 2000.0 + x @ a
+    sim.particles.p.from_numpy(p.astype(sim.particles.p.to_numpy().dtype))
+    sim.particles.v.fill(0)
+    sim.particles.rho.fill(1.0)
+    sim.mps.correct_by_pressure_gradient(sim.dt)  # with dt = 1, rho = 1: v = -grad p
+    grad = -sim.particles.v.to_numpy()[interior(sim)]
+    err = np.abs(grad - a).max() / np.abs(a).max()
+    assert err < 0.05, f"gradient off by {100 * err:.2f} %"
+
+
+def test_viscous_laplacian_of_quadratic_field(precision):
+    sim = build(precision)
+    x = sim.layout.x
+    nu = 1e-6
+    v = np.column_stack([x[:, 0] ** 2 + x[:, 1] ** 2, 3 * x[:, 0] * x[:, 1] - x[:, 1] ** 2])
+    lap_exact = np.array([4.0, -2.0])  # lap(x^2 + y^2), lap(3xy - y^2)
+    dtype = sim.particles.v.to_numpy().dtype
+    sim.particles.v.from_numpy(v.astype(dtype))
+    sim.mps.apply_viscosity_and_gravity(sim.dt)  # g = 0, dt = 1: v' - v = nu lap v
+    lap = (sim.particles.v.to_numpy().astype(np.float64) - v)[interior(sim)] / nu
+    err = np.abs(lap - lap_exact).max() / np.abs(lap_exact).max()
+    assert err < 0.05, f"viscous Laplacian off by {100 * err:.2f} %"
+
+
+def test_pressure_matrix_laplacian_of_quadratic_field(precision):
+    sim = build(precision, compressibility=0.0)
+    x = sim.layout.x
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    ps = sim.pressure
+    ps.mark_unknowns()
+    ps.assemble(sim.dt)
+    phi = x[:, 0] ** 2 + 2 * x[:, 1] ** 2  # lap = 6
+    ps.d.from_numpy(phi.astype(ps.d.to_numpy().dtype))
+    ps.apply_matrix()
+    # rows are sum_j c_ij (phi_i - phi_j) = -lap(phi) / rho
+    lap = -ps.Ad.to_numpy().astype(np.float64)[interior(sim)] * 1000.0
+    err = np.abs(lap - 6.0).max() / 6.0
+    assert err < 0.05, f"PPE Laplacian off by {100 * err:.2f} %"
+
+
+def test_lattice_number_density_is_n0(precision):
+    sim = build(precision)
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    n = sim.particles.n.to_numpy()[interior(sim, margin=3)]
+    assert np.allclose(n, sim.constants.n0, rtol=1e-5)
+    surface = sim.particles.surface.to_numpy()
+    assert not surface[interior(sim, margin=3)].any()
+    top = np.flatnonzero((sim.layout.kind == WATER) & (sim.layout.x[:, 1] > 0.29))
+    assert surface[top].all(), "the top row of the water is the free surface"
