@@ -79,6 +79,29 @@ class FluidBlock:
 
 
 @dataclass(frozen=True)
+class Body:
+    """A rigid clast of MPS particles: a compact cluster of ``particles`` around ``centre``, or a
+    hand-drawn ``mask`` (rows of '#' and '.', top row first) whose bottom-left cell is ``origin``."""
+    material: str
+    particles: int = 0
+    centre: tuple = None
+    mask: tuple = None
+    origin: tuple = None
+
+
+@dataclass(frozen=True)
+class DEMConfig:
+    k_n: float = 1.0e6  # N/m, the paper
+    k_s: float = 1.0e5  # N/m, the paper
+    eta_n: float = None  # Ns/m; None: dem.ETA_N (calibrated: see dem.py)
+    eta_s: float = None  # Ns/m; None: dem.ETA_S
+    mu_f: float = 0.5  # Coulomb friction; the paper is silent, a common value for gravel
+    substeps: int = 100  # the paper: dt_DEM = dt_MPS / 100
+    cohesion: bool = False  # paper eq. 17; off in the paper's runs
+    sediment_contacts: bool = False  # sediment fluid also a DEM partner (uniform DEM-MPS, 2003)
+
+
+@dataclass(frozen=True)
 class FrontOutput:
     origin: float = 0.0  # x of the back wall's face (m)
     column_width: float = 0.25  # a of Martin & Moyce (m)
@@ -91,10 +114,16 @@ class BottomPressureOutput:
 
 
 @dataclass(frozen=True)
+class ReboundOutput:
+    body: int = 0  # which body's bounces to measure
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     interval: float = 0.01  # s between recorded samples
     front: FrontOutput = None
     bottom_pressure: BottomPressureOutput = None
+    rebounds: ReboundOutput = None
 
 
 @dataclass(frozen=True)
@@ -108,6 +137,8 @@ class SceneConfig:
     walls: tuple
     fluids: tuple
     output: OutputConfig
+    bodies: tuple = ()
+    dem: DEMConfig = DEMConfig()
     source: str = ""
 
     def with_solver(self, **changes):
@@ -255,7 +286,7 @@ def _list_of_tables(value, path):
 
 
 def _output(table, path="output"):
-    _check_keys(table, ("interval", "front", "bottom_pressure"), path)
+    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds"), path)
     interval = _number(table.get("interval", 0.01), f"{path}.interval", positive=True)
     front = bottom = None
     if "front" in table:
@@ -270,18 +301,55 @@ def _output(table, path="output"):
         bottom = _dataclass_table(BottomPressureOutput, table["bottom_pressure"],
                                   f"{path}.bottom_pressure",
                                   {"x": x_range, "depth": lambda v, p: _number(v, p, positive=True)})
-    return OutputConfig(interval, front, bottom)
+    rebounds = None
+    if "rebounds" in table:
+        rebounds = _dataclass_table(ReboundOutput, table["rebounds"], f"{path}.rebounds",
+                                    {"body": lambda v, p: _number(v, p, integer=True, minimum=0)})
+    return OutputConfig(interval, front, bottom, rebounds)
 
 
 TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",
-            "output")
+            "output", "bodies", "dem")
+
+
+def _body(t, path, materials):
+    _check_keys(t, ("material", "particles", "centre", "mask", "origin"), path)
+    if "material" not in t:
+        raise ConfigError(f"{path}.material: missing; one of {', '.join(materials)}")
+    mat = _string(t["material"], f"{path}.material", tuple(materials))
+    if ("particles" in t) == ("mask" in t):
+        raise ConfigError(f"{path}: give either 'particles' with 'centre' (a compact clast) or "
+                          f"'mask' with 'origin' (a drawn shape)")
+    if "particles" in t:
+        n = _number(t["particles"], f"{path}.particles", integer=True)
+        if n < 2:
+            raise ConfigError(f"{path}.particles: a rigid body needs at least 2 particles, got {n}")
+        if "centre" not in t:
+            raise ConfigError(f"{path}.centre: missing; the clast's centre [x, y] in metres")
+        return Body(mat, particles=n, centre=_point(t["centre"], f"{path}.centre"))
+    mask = t["mask"]
+    if not isinstance(mask, list) or not mask or not all(isinstance(r, str) for r in mask):
+        raise ConfigError(f"{path}.mask: expected a list of strings of '#' and '.'")
+    if "origin" not in t:
+        raise ConfigError(f"{path}.origin: missing; the bottom-left cell's centre [x, y]")
+    return Body(mat, mask=tuple(mask), origin=_point(t["origin"], f"{path}.origin"))
+
+
+def _dem(table, path="dem"):
+    nonneg = lambda v, p: _number(v, p, minimum=0.0)  # noqa: E731
+    return _dataclass_table(DEMConfig, table, path, {
+        "k_n": lambda v, p: _number(v, p, positive=True), "k_s": nonneg,
+        "eta_n": nonneg, "eta_s": nonneg, "mu_f": nonneg,
+        "substeps": lambda v, p: _number(v, p, integer=True, minimum=1, maximum=100000),
+        "cohesion": _boolean, "sediment_contacts": _boolean})
 
 
 def scene_from_dict(data, source=""):
     _check_keys(data, TOP_KEYS, "")
-    for key in ("name", "duration", "materials", "walls", "fluids"):
+    data = {"fluids": [], **data}
+    for key in ("name", "duration", "materials", "walls"):
         if key not in data:
-            raise ConfigError(f"{key}: missing; a scene needs {', '.join(TOP_KEYS[:1] + TOP_KEYS[2:3] + TOP_KEYS[5:8])}")
+            raise ConfigError(f"{key}: missing; a scene needs name, duration, materials and walls")
     name = _string(data["name"], "name")
     description = _string(data.get("description", ""), "description")
     duration = _number(data["duration"], "duration", positive=True)
@@ -300,9 +368,15 @@ def scene_from_dict(data, source=""):
         mat = _string(t["material"], f"{path}.material", tuple(materials))
         fluids.append(FluidBlock(mat, _region(t, path)))
     output = _output(data.get("output", {}))
+    bodies = tuple(_body(t, f"bodies[{k}]", materials)
+                   for k, t in enumerate(_list_of_tables(data.get("bodies", []), "bodies")))
+    dem = _dem(data.get("dem", {}))
     scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
-                        tuple(fluids), output, source)
+                        tuple(fluids), output, bodies, dem, source)
     _check_geometry(scene)
+    if output.rebounds is not None and output.rebounds.body >= len(bodies):
+        raise ConfigError(f"output.rebounds.body: the scene has {len(bodies)} bodies, "
+                          f"got {output.rebounds.body}")
     return scene
 
 

@@ -52,22 +52,17 @@ from .rigid import cross2, spin_velocity, wrap_angle
 # Paper section 2(5): spring constants.
 K_N = 1.0e6  # N/m
 K_S = 1.0e5  # N/m
-# The printed dashpots (1e5, 1e4 Ns/m) are a misprint (SPEC 6: zeta ~ 97, no rebound). The paper's
-# drop test rebounds with e = 0.76 (fig. 3); for one linear contact that needs
-# zeta = -ln e / sqrt(pi^2 + ln^2 e) = 0.0870, eta = 2 zeta sqrt(m_eff k). Reference: one sediment
-# particle (2650 kg/m^3, l0 = 0.01 m, m = 0.265 kg/m) on a fixed wall (m_eff = m): eta_n = 89.6 Ns/m.
-# First value only, to be calibrated by the drop test. Caveats: (1) with the no-tension law that one
-# contact gives e = 0.772, not 0.760 (the contact ends before the spring relaxes, see
-# restitution_and_contact_time); (2) zeta per contact scales as 1/sqrt(mass per contact): a
-# particle pair (m_eff = m/2) rebounds less, a clast landing on n contacts at once has M/n per
-# contact and rebounds *more* when M/n > m. Measured here (DEM only, 1 m/s, flat landing on a row of
-# wall particles at spacing l0): 12-particle cobble e = 0.90 aligned with the row, 0.87 offset by
-# l0/2, needing eta_n ~ 230 / 190 Ns/m for 0.76; 4-particle gravel e = 0.83 / 0.79 (eta_n ~ 130 /
-# 110). A landing off the lattice symmetry spins the clast and rebounds lower (0.64 for the cobble).
+# The printed dashpots (1e5, 1e4 Ns/m) are a misprint (SPEC 6: zeta ~ 97, no rebound). ETA_N is
+# calibrated on the paper's drop test (fig. 3, scenes/drop_test.toml, tests/test_drop_test.py): a
+# 12-particle cluster of specific gravity 2.65 dropped in air onto a wall of MPS solid particles
+# rebounds with e = 0.76. It lands on its two bottom members, so each contact carries 6 m
+# (m = 0.265 kg/m): zeta = -ln e / sqrt(pi^2 + ln^2 e) = 0.087 at eta = 2 zeta sqrt(6 m k_n) = 219
+# Ns/m. Measured with the full solver (dt = 1 ms, 100 substeps, drop from 0.1 m): e per bounce
+# 0.760 0.765 0.767 0.765 0.763 at ETA_N = 220 (0.874 at the single-particle value 89.6, 0.735 at 250).
+# A single particle on a wall at this dashpot has zeta = 0.21 (e = 0.51): the restitution of a
+# linear contact depends on the mass per contact, so small clasts rebound less.
 RESTITUTION_TARGET = 0.76
-ZETA_N = -math.log(RESTITUTION_TARGET) / math.sqrt(math.pi ** 2 + math.log(RESTITUTION_TARGET) ** 2)
-REFERENCE_MASS = 2650.0 * 0.01 ** 2  # kg/m
-ETA_N = 2.0 * ZETA_N * math.sqrt(REFERENCE_MASS * K_N)  # Ns/m
+ETA_N = 220.0  # Ns/m
 ETA_S = ETA_N * K_S / K_N  # the paper's printed ratio eta_s/eta_n = k_s/k_n = 0.1
 # The paper gives no friction coefficient; 0.5 (about 27 degrees) is a common DEM value for gravel.
 MU_F = 0.5

@@ -59,6 +59,36 @@ class Energy:
         return (t, float(0.5 * (self.mass[self.moving] * v2).sum()))
 
 
+class BodyHeight:
+    """Height of one body's centre of mass above the height at which it first touches the floor
+    (its lowest member's disc on the top wall row: centres one l0 apart)."""
+
+    name = "body_height"
+    header = ("t", "height")
+
+    def __init__(self, sim, cfg):
+        lay = sim.layout
+        l0 = sim.scene.solver.l0
+        self.members = np.flatnonzero(lay.body == cfg.body)
+        below = (lay.kind == WALL) & (np.abs(lay.x[:, 0] - lay.x[self.members, 0].mean()) < 2 * l0)
+        floor = lay.x[below, 1].max()
+        lowest = lay.x[self.members, 1].min()
+        self.touch = floor + l0 + (lay.x[self.members, 1].mean() - lowest)
+
+    def sample(self, t, snap):
+        return (t, float(snap["x"][self.members, 1].mean() - self.touch))
+
+
+def rebounds(t, height, noise=2e-4):
+    """Apex heights of successive bounces (the drop height first) and the restitution of each
+    bounce from them, e_k = sqrt(h_k / h_(k-1)). Apexes lower than ``noise`` (m) are rest."""
+    h = np.asarray(height)
+    peaks = [i for i in range(1, len(h) - 1) if h[i] >= h[i - 1] and h[i] > h[i + 1] and h[i] > noise]
+    apex = np.concatenate([[h[0]], h[peaks]])
+    times = np.concatenate([[t[0]], np.asarray(t)[peaks]])
+    return times, apex, np.sqrt(apex[1:] / apex[:-1])
+
+
 def recorders_for(sim):
     out = sim.scene.output
     recs = [Energy(sim)]
@@ -66,4 +96,6 @@ def recorders_for(sim):
         recs.append(SurgeFront(sim, out.front))
     if out.bottom_pressure is not None:
         recs.append(BottomPressure(sim, out.bottom_pressure))
+    if out.rebounds is not None:
+        recs.append(BodyHeight(sim, out.rebounds))
     return recs

@@ -14,7 +14,8 @@ import numpy as np
 from matplotlib.path import Path as MplPath
 
 from .config import ConfigError, tank_bounds
-from .particles import DUMMY, WALL, WATER, SEDIMENT
+from .particles import BODY, DUMMY, SEDIMENT, WALL, WATER
+from .rigid import compact_cluster, shape_from_mask
 
 
 @dataclass
@@ -22,6 +23,7 @@ class Layout:
     x: np.ndarray  # (N, 2) positions, m
     kind: np.ndarray  # (N,) particle kind
     material: np.ndarray  # (N,) index into materials (-1 for walls)
+    body: np.ndarray  # (N,) rigid-body id (-1 if none)
     materials: list  # Material objects in index order
     lower: tuple  # lower-left corner of the lattice box (m)
     upper: tuple  # upper-right corner (m)
@@ -95,17 +97,62 @@ def build_layout(scene):
             raise ConfigError(f"fluids[{k}]: overlaps fluids[{other}]")
         owner[mask] = k
 
+    body_of = place_bodies(scene, gx, gy, solid, l0)
+    owner[body_of >= 0] = -1  # a clast displaces the fluid it is placed in
+
     fluid_sites = owner >= 0
-    xs, ks, ms = [], [], []
+    xs, ks, ms, bs = [], [], [], []
     order = np.argsort(owner[fluid_sites], kind="stable")
     fx, fy = gx[fluid_sites][order], gy[fluid_sites][order]
     fmat = np.array([index[scene.fluids[o].material] for o in owner[fluid_sites][order]], dtype=np.int64)
     xs.append(np.column_stack([fx, fy]))
     ks.append(np.array([phase_kind(materials[m]) for m in fmat], dtype=np.int32))
     ms.append(fmat)
+    bs.append(np.full(len(fx), -1, dtype=np.int32))
+    if scene.bodies:
+        sites = body_of >= 0
+        order = np.argsort(body_of[sites], kind="stable")
+        ids = body_of[sites][order]
+        xs.append(np.column_stack([gx[sites][order], gy[sites][order]]))
+        ks.append(np.full(len(ids), BODY, dtype=np.int32))
+        ms.append(np.array([index[scene.bodies[b].material] for b in ids], dtype=np.int64))
+        bs.append(ids.astype(np.int32))
     for kind, mask in ((WALL, depth == 1), (DUMMY, (depth >= 2) & (depth <= layers))):
         xs.append(np.column_stack([gx[mask], gy[mask]]))
         ks.append(np.full(mask.sum(), kind, dtype=np.int32))
         ms.append(np.full(mask.sum(), -1, dtype=np.int64))
-    return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), materials,
-                  lower, upper)
+        bs.append(np.full(mask.sum(), -1, dtype=np.int32))
+    return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), np.concatenate(bs),
+                  materials, lower, upper)
+
+
+def body_sites(body, l0):
+    if body.particles:
+        return compact_cluster(body.particles, l0, body.centre, lattice_origin=(0.5 * l0, 0.5 * l0))
+    return shape_from_mask(list(body.mask), l0, body.origin)
+
+
+def place_bodies(scene, gx, gy, solid, l0):
+    """Lattice map of body ids (-1 elsewhere); refuses a body that leaves the tank, enters a
+    wall or overlaps another body."""
+    body_of = np.full(gx.shape, -1, dtype=np.int64)
+    x0, y0 = gx[0, 0], gy[0, 0]
+    for b, body in enumerate(scene.bodies):
+        path = f"bodies[{b}]"
+        try:
+            pts = body_sites(body, l0)
+        except ValueError as err:
+            raise ConfigError(f"{path}.mask: {err}") from None
+        ij = np.rint((pts - (x0, y0)) / l0).astype(np.int64)
+        if not np.allclose(x0 + ij[:, 0] * l0, pts[:, 0], atol=1e-6 * l0):
+            raise ConfigError(f"{path}.origin: must be a lattice site ((i + 1/2) l0, (j + 1/2) l0)")
+        cols, rows = ij[:, 0], ij[:, 1]
+        if (cols < 0).any() or (rows < 0).any() or (cols >= gx.shape[1]).any() or (rows >= gx.shape[0]).any():
+            raise ConfigError(f"{path}: lies outside the tank")
+        if solid[rows, cols].any():
+            raise ConfigError(f"{path}: overlaps a wall")
+        taken = body_of[rows, cols]
+        if (taken >= 0).any():
+            raise ConfigError(f"{path}: overlaps bodies[{int(taken[taken >= 0][0])}]")
+        body_of[rows, cols] = b
+    return body_of

@@ -86,61 +86,70 @@ class MPSStages:
         self.collision_restitution = float(collision_restitution)
         self.u_max = ti.field(particles.real, ())
 
-    @ti.kernel
-    def apply_viscosity_and_gravity(self, dt: ti.template()):
-        """u* = u + dt (mu/rho lap u + g), then r* = r + dt u* (SPEC 5.1)."""
+    @ti.func
+    def viscous_and_gravity_acceleration(self, i):
         coef = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
+        xi = self.pt.x[i]
+        vi = self.pt.v[i]
+        mui = self.pt.mu[i]
+        lap = ti.Vector.zero(self.pt.real, DIM)
+        for k in range(self.cells.nbr_count[i]):
+            j = self.cells.nbr[i, k]
+            r = (self.pt.x[j] - xi).norm()
+            mu = pair_viscosity(self.pt.kind[j], mui, self.pt.mu[j])
+            lap += mu * (self.pt.v[j] - vi) * weight(r, self.c.re_lap)
+        return coef * lap / self.pt.rho[i] + self.gravity
+
+    @ti.func
+    def collision_velocity_change(self, i):
+        """Koshizuka's collision model: pairs of fluid particles closer than the collision
+        distance that still approach exchange the approaching part of their normal velocity
+        as an inelastic collision. Keeps particles from clumping where the pressure solve is
+        noisy (splashes, impacts)."""
+        dist = self.collision_distance
+        e = self.collision_restitution
+        dvi = ti.Vector.zero(self.pt.real, DIM)
+        xi = self.pt.x[i]
+        vi = self.pt.v[i]
+        mi = self.pt.rho[i]
+        for k in range(self.cells.nbr_count[i]):
+            j = self.cells.nbr[i, k]
+            if self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT:
+                d = self.pt.x[j] - xi
+                r = d.norm()
+                if 0 < r < dist:
+                    nrm = d / r
+                    approach = (vi - self.pt.v[j]).dot(nrm)
+                    if approach > 0:
+                        mj = self.pt.rho[j]
+                        dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
+        return dvi
+
+    @ti.kernel
+    def predict(self, dt: ti.template()):
+        """The explicit stage (SPEC 5.1): u* = u + dt (mu/rho lap u + g), r* = r + dt u*, then
+        the collision model on r*. Each pass writes dv first so all particles read old values."""
         for i in self.pt.x:
             acc = ti.Vector.zero(self.pt.real, DIM)
             if is_moving(self.pt.kind[i]):
-                xi = self.pt.x[i]
-                vi = self.pt.v[i]
-                mui = self.pt.mu[i]
-                lap = ti.Vector.zero(self.pt.real, DIM)
-                for k in range(self.cells.nbr_count[i]):
-                    j = self.cells.nbr[i, k]
-                    r = (self.pt.x[j] - xi).norm()
-                    mu = pair_viscosity(self.pt.kind[j], mui, self.pt.mu[j])
-                    lap += mu * (self.pt.v[j] - vi) * weight(r, self.c.re_lap)
-                acc = coef * lap / self.pt.rho[i] + self.gravity
+                acc = self.viscous_and_gravity_acceleration(i)
             self.pt.dv[i] = acc
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
                 self.pt.v[i] += dt[None] * self.pt.dv[i]
                 self.pt.x[i] += dt[None] * self.pt.v[i]
-
-    @ti.kernel
-    def separate_close_pairs(self, dt: ti.template()):
-        """Koshizuka's collision model: pairs of moving particles closer than the collision
-        distance that still approach exchange the approaching part of their normal velocity
-        as an inelastic collision of equal-volume spheres. Keeps particles from clumping where
-        the pressure solve is noisy (free surface splashes)."""
-        dist = self.collision_distance
-        e = self.collision_restitution
-        for i in self.pt.x:
-            dvi = ti.Vector.zero(self.pt.real, DIM)
-            kind_i = self.pt.kind[i]
-            if is_moving(kind_i) and kind_i != BODY:
-                xi = self.pt.x[i]
-                vi = self.pt.v[i]
-                mi = self.pt.rho[i]
-                for k in range(self.cells.nbr_count[i]):
-                    j = self.cells.nbr[i, k]
-                    if self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT:
-                        d = self.pt.x[j] - xi
-                        r = d.norm()
-                        if 0 < r < dist:
-                            nrm = d / r
-                            approach = (vi - self.pt.v[j]).dot(nrm)
-                            if approach > 0:
-                                mj = self.pt.rho[j]
-                                dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
-            self.pt.dv[i] = dvi
-        for i in self.pt.x:
-            kind_i = self.pt.kind[i]
-            if is_moving(kind_i) and kind_i != BODY:
-                self.pt.v[i] += self.pt.dv[i]
-                self.pt.x[i] += dt[None] * self.pt.dv[i]
+        if ti.static(self.collision_distance > 0):
+            for i in self.pt.x:
+                dvi = ti.Vector.zero(self.pt.real, DIM)
+                kind_i = self.pt.kind[i]
+                if kind_i == WATER or kind_i == SEDIMENT:
+                    dvi = self.collision_velocity_change(i)
+                self.pt.dv[i] = dvi
+            for i in self.pt.x:
+                kind_i = self.pt.kind[i]
+                if kind_i == WATER or kind_i == SEDIMENT:
+                    self.pt.v[i] += self.pt.dv[i]
+                    self.pt.x[i] += dt[None] * self.pt.dv[i]
 
     @ti.kernel
     def compute_number_density(self, beta: ti.f64):
@@ -161,7 +170,8 @@ class MPSStages:
     @ti.kernel
     def correct_by_pressure_gradient(self, dt: ti.template()):
         """u' = -(dt/rho_i) <grad p>_i with the minimum-pressure form; u += u', r += dt u'
-        (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum."""
+        (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum. Also leaves
+        the largest speed in u_max for the next step's time-step choice."""
         coef = DIM / self.c.n0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
@@ -183,15 +193,9 @@ class MPSStages:
                             grad += (self.pt.p[j] - p_min) / r2 * d * w
                 grad *= coef
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
+        self.u_max[None] = 0.0
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
                 self.pt.v[i] += self.pt.dv[i]
                 self.pt.x[i] += dt[None] * self.pt.dv[i]
-
-    @ti.kernel
-    def max_speed(self) -> ti.f64:
-        self.u_max[None] = 0.0
-        for i in self.pt.x:
-            if is_moving(self.pt.kind[i]):
                 ti.atomic_max(self.u_max[None], self.pt.v[i].norm())
-        return self.u_max[None]

@@ -43,7 +43,9 @@ class CellList:
         return ti.Vector([ti.math.clamp(c[0], 0, self.nx - 1), ti.math.clamp(c[1], 0, self.ny - 1)])
 
     @ti.kernel
-    def count_particles_per_cell(self):
+    def build_lists(self):
+        """Counting sort into cells, then each particle's list; one launch, four passes."""
+        # pass 1: count particles per cell
         for c in self.cell_count:
             self.cell_count[c] = 0
         for i in self.cell_of:
@@ -54,25 +56,19 @@ class CellList:
                 ti.atomic_add(self.cell_count[cid], 1)
             else:
                 self.cell_of[i] = -1
-
-    @ti.kernel
-    def scan_cells(self):
+        # pass 2: exclusive scan over cells (serial: there are few cells)
         self.cell_start[0] = 0
         ti.loop_config(serialize=True)
         for c in range(self.nx * self.ny):
             self.cell_start[c + 1] = self.cell_start[c] + self.cell_count[c]
             self.cell_fill[c] = self.cell_start[c]
-
-    @ti.kernel
-    def scatter_to_cells(self):
+        # pass 3: scatter particle ids into their cells' slots
         for i in self.cell_of:
             cid = self.cell_of[i]
             if cid >= 0:
                 slot = ti.atomic_add(self.cell_fill[cid], 1)
                 self.sorted[slot] = i
-
-    @ti.kernel
-    def gather_neighbours(self):
+        # pass 4: every non-dummy particle's neighbours within the radius
         r2 = self.radius * self.radius
         self.overflow[None] = 0
         for i in self.nbr_count:
@@ -101,10 +97,7 @@ class CellList:
 
     def build(self):
         """Rebuild every list; raises if a particle has more neighbours than the list holds."""
-        self.count_particles_per_cell()
-        self.scan_cells()
-        self.scatter_to_cells()
-        self.gather_neighbours()
+        self.build_lists()
         worst = self.overflow[None]
         if worst:
             raise NeighbourOverflow(

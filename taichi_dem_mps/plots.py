@@ -42,3 +42,20 @@ def plot_bottom_pressure(path, t, p, rho, g, h):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_rebounds(path, t, height, apex_t, apex_h, target):
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(t, 1000 * np.asarray(height), "-", color="tab:blue", lw=1, label="centre of mass")
+    ax.plot(apex_t, 1000 * np.asarray(apex_h), "o", color="tab:red", label="apexes")
+    e = np.sqrt(np.asarray(apex_h[1:]) / np.asarray(apex_h[:-1]))
+    model = 1000 * apex_h[0] * target ** (2 * np.arange(len(apex_h)))
+    ax.plot(apex_t, model, "k--", lw=1, label=f"$h_0 e^{{2k}}$, e = {target}")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("height above first touch (mm)")
+    ax.set_title(f"drop test: e = {np.mean(e[:3]):.3f} (mean of first 3 bounces)" if len(e) else "drop test")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -63,12 +63,9 @@ class PressureSolver:
         return rho
 
     @ti.kernel
-    def mark_unknowns(self):
+    def assemble(self, dt: ti.template()):
         for i in self.unknown:
             self.unknown[i] = 1 if takes_pressure(self.pt.kind[i]) and self.pt.surface[i] == 0 else 0
-
-    @ti.kernel
-    def assemble(self, dt: ti.template()):
         lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
         inv_dt2 = 1.0 / (dt[None] * dt[None])
         for i in self.unknown:
@@ -213,7 +210,6 @@ class PressureSolver:
     def solve(self, dt_field):
         """Assemble and solve; returns the iteration count. Raises PressureSolveError if CG
         does not reach the tolerance (relative to |b|) within max_iterations."""
-        self.mark_unknowns()
         self.assemble(dt_field)
         if self.one_kernel:
             it, rr, bb = self.solve_in_one_kernel(self.max_iterations, self.tolerance)

@@ -178,6 +178,19 @@ def report_series(sim, folder, series):
         last = t >= t[-1] - 1.0
         report["p_bottom_mean_last_second"] = float(p[last].mean())
         report["rho_g_h"] = rho * g * h
+    if "body_height" in series:
+        from .dem import RESTITUTION_TARGET
+        from .diagnostics import rebounds
+        from .plots import plot_rebounds
+        t, h = np.array(series["body_height"]).T
+        apex_t, apex_h, e = rebounds(t, h)
+        with open(folder / "rebounds.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(("bounce", "t", "apex_height", "restitution"))
+            for k, (tk, hk) in enumerate(zip(apex_t, apex_h)):
+                w.writerow((k, f"{tk:.6g}", f"{hk:.6g}", f"{e[k - 1]:.4f}" if k else ""))
+        plot_rebounds(folder / "rebounds.png", t, h, apex_t, apex_h, RESTITUTION_TARGET)
+        report["restitution_per_bounce"] = [round(float(v), 4) for v in e]
     return report
 
 

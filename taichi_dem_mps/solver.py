@@ -13,6 +13,7 @@ import numpy as np
 import taichi as ti
 
 from . import runtime
+from .config import ConfigError
 from .geometry import build_layout
 from .mps import MPSConstants, MPSStages
 from .neighbours import CellList
@@ -53,8 +54,7 @@ class Simulation:
         n = len(lay.kind)
         rho, mu = self.material_fields(lay)
         self.particles = Particles(n, self.real)
-        self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu,
-                            np.full(n, -1, dtype=np.int32))
+        self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu, lay.body)
         self.constants = MPSConstants.for_spacing(s.l0, s.re_number_density, s.re_laplacian)
         # The grid spans the tank and room above it for splashes; anything beyond is clamped.
         height = lay.upper[1] - lay.lower[1]
@@ -66,6 +66,8 @@ class Simulation:
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
                                        self.pressure_in_one_kernel(arch, n))
+        self.mps.u_max[None] = 0.0  # the store starts at rest
+        self.bodies, self.dem = self.build_solid_stages()
         self.dt = ti.field(self.real, ())
         self.t = 0.0
         self.steps = 0
@@ -75,6 +77,29 @@ class Simulation:
         self.pressure_iterations = 0
         self.profile = StageProfile()
         self.profile.run("neighbour_search", self.cells.build)
+
+    def build_solid_stages(self):
+        """Rigid-body projection and DEM contacts, only for a scene that has bodies (or asks for
+        DEM between sediment particles): others pay nothing for them."""
+        from .dem import ETA_N, ETA_S, DEMContacts
+        from .rigid import RigidBodies
+        scene = self.scene
+        d = scene.dem
+        has_sediment = bool((self.layout.kind == SEDIMENT).any())
+        if not scene.bodies and not (d.sediment_contacts and has_sediment):
+            return None, None
+        bodies = None
+        if scene.bodies:
+            bodies = RigidBodies(self.particles, len(scene.bodies), scene.solver.l0, self.real)
+            bodies.init_from_particles()
+        try:
+            dem = DEMContacts(self.particles, bodies, self.cells, scene.solver.l0, k_n=d.k_n, k_s=d.k_s,
+                              eta_n=ETA_N if d.eta_n is None else d.eta_n,
+                              eta_s=ETA_S if d.eta_s is None else d.eta_s, mu_f=d.mu_f,
+                              substeps=d.substeps, cohesion=d.cohesion, sediment=d.sediment_contacts)
+        except ValueError as err:
+            raise ConfigError(f"dem: {err}") from None
+        return bodies, dem
 
     # Below this many particles a CPU solve is launch-bound and the serial one-kernel CG is
     # faster than parallel kernels per phase (measured: python -m taichi_dem_mps.bench mps).
@@ -137,17 +162,18 @@ class Simulation:
 
     # ------------------------------------------------------------------ stepping
     def step(self):
-        u_max = self.profile.run("max_speed", self.mps.max_speed)
-        dt = self.stable_dt(u_max)
+        dt = self.stable_dt(self.mps.u_max[None])
         self.dt[None] = dt
         run = self.profile.run
-        run("viscosity_gravity", self.mps.apply_viscosity_and_gravity, self.dt)
-        if self.scene.solver.collision_distance > 0:
-            run("collision", self.mps.separate_close_pairs, self.dt)
+        run("predict", self.mps.predict, self.dt)
         run("neighbour_search", self.cells.build)
         run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
         self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
+        if self.bodies is not None:
+            run("rigid_projection", self.bodies.project)
+        if self.dem is not None:
+            run("dem_contacts", self.dem.run, dt)
         self.t += dt
         self.steps += 1
         self.dt_min = min(self.dt_min, dt)

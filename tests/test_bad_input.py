@@ -68,3 +68,35 @@ def test_cli_flags_are_checked(flag, tmp_path):
 def test_unknown_scene_name_lists_the_known_ones():
     with pytest.raises(ConfigError, match="known scenes: .*dam_break"):
         load_scene("dam_brake")
+
+
+BODY_CASES = {
+    "one-particle body": (("particles = 12", "particles = 1"), "bodies[0].particles"),
+    "body in a wall": (("centre = [0.2, 0.12]", "centre = [0.2, -0.02]"), "bodies[0]: overlaps a wall"),
+    "negative stiffness": (("substeps = 100", "substeps = 100\nk_n = -1e6"), "dem.k_n"),
+    "negative friction": (("substeps = 100", "substeps = 100\nmu_f = -0.5"), "dem.mu_f"),
+    "no substeps": (("substeps = 100", "substeps = 0"), "dem.substeps"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BODY_CASES))
+def test_bad_body_or_dem_setting_is_refused(case, tmp_path):
+    (old, new), needle = BODY_CASES[case]
+    path = tmp_path / "scene.toml"
+    path.write_text(mutate((SCENES / "drop_test.toml").read_text(), old, new))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_overlapping_bodies_are_refused(tmp_path):
+    text = (SCENES / "drop_test.toml").read_text()
+    text += '\n[[bodies]]\nmaterial = "sediment"\nparticles = 4\ncentre = [0.2, 0.12]\n'
+    path = tmp_path / "scene.toml"
+    path.write_text(text)
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "bodies[1]: overlaps bodies[0]" in proc.stderr

@@ -74,14 +74,16 @@ class Lab:
 # ------------------------------------------------------------------------ analytic helpers
 
 def test_analytic_contact_response():
-    zeta = dem.ZETA_N
+    # one particle (m = 0.265 kg/m) on a wall: e = 0.76 needs zeta = 0.087, eta = 89.6 Ns/m
+    zeta = -math.log(0.76) / math.sqrt(math.pi ** 2 + math.log(0.76) ** 2)
     assert abs(zeta - 0.0870) < 5e-4
-    e, tc = dem.restitution_and_contact_time(dem.K_N, dem.ETA_N, M, tension=True)
+    eta = dem.dashpot_for_restitution(0.76, dem.K_N, M)
+    assert abs(eta - 89.6) < 0.1
+    assert abs(eta - 2 * zeta * math.sqrt(M * dem.K_N)) < 1e-9
+    e, tc = dem.restitution_and_contact_time(dem.K_N, eta, M, tension=True)
     assert abs(e - 0.76) < 1e-9 and abs(tc - math.pi / math.sqrt(dem.K_N / M * (1 - zeta ** 2))) < 1e-15
-    assert abs(dem.ETA_N - 89.6) < 0.1
-    assert abs(dem.dashpot_for_restitution(0.76, dem.K_N, M) - dem.ETA_N) < 1e-9
     # no tension: ends when the force does, a little earlier and bouncier; same limit at zeta -> 0
-    e_nt, tc_nt = dem.restitution_and_contact_time(dem.K_N, dem.ETA_N, M)
+    e_nt, tc_nt = dem.restitution_and_contact_time(dem.K_N, eta, M)
     assert e < e_nt < e + 0.02 and 0.9 * tc < tc_nt < tc
     for eta in (1e-3, 1.0):
         a = dem.restitution_and_contact_time(dem.K_N, eta, M)

@@ -50,7 +50,7 @@ def test_viscous_laplacian_of_quadratic_field(precision):
     lap_exact = np.array([4.0, -2.0])  # lap(x^2 + y^2), lap(3xy - y^2)
     dtype = sim.particles.v.to_numpy().dtype
     sim.particles.v.from_numpy(v.astype(dtype))
-    sim.mps.apply_viscosity_and_gravity(sim.dt)  # g = 0, dt = 1: v' - v = nu lap v
+    sim.mps.predict(sim.dt)  # g = 0, dt = 1: v' - v = nu lap v (no pair is close enough to collide)
     lap = (sim.particles.v.to_numpy().astype(np.float64) - v)[interior(sim)] / nu
     err = np.abs(lap - lap_exact).max() / np.abs(lap_exact).max()
     assert err < 0.05, f"viscous Laplacian off by {100 * err:.2f} %"
@@ -61,7 +61,6 @@ def test_pressure_matrix_laplacian_of_quadratic_field(precision):
     x = sim.layout.x
     sim.mps.compute_number_density(sim.scene.solver.surface_beta)
     ps = sim.pressure
-    ps.mark_unknowns()
     ps.assemble(sim.dt)
     phi = x[:, 0] ** 2 + 2 * x[:, 1] ** 2  # lap = 6
     ps.d.from_numpy(phi.astype(ps.d.to_numpy().dtype))
