@@ -114,21 +114,20 @@ class MPSStages:
         mi = self.pt.rho[i]
         for k in range(self.cells.nbr_count[i]):
             j = self.cells.nbr[i, k]
-            if self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT:
-                d = self.pt.x[j] - xi
-                r = d.norm()
-                if 0 < r < dist:
-                    nrm = d / r
-                    approach = (vi - self.pt.v[j]).dot(nrm)
-                    if approach > 0:
-                        mj = self.pt.rho[j]
-                        dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
+            d = self.pt.x[j] - xi
+            r2 = d.dot(d)
+            if r2 < dist * dist and r2 > 0 and (self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT):
+                nrm = d / ti.sqrt(r2)
+                approach = (vi - self.pt.v[j]).dot(nrm)
+                if approach > 0:
+                    mj = self.pt.rho[j]
+                    dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
         return dvi
 
     @ti.kernel
     def predict(self, dt: ti.template()):
-        """The explicit stage (SPEC 5.1): u* = u + dt (mu/rho lap u + g), r* = r + dt u*, then
-        the collision model on r*. Each pass writes dv first so all particles read old values."""
+        """The explicit stage (SPEC 5.1): u* = u + dt (mu/rho lap u + g), r* = r + dt u*. All
+        accelerations are found before any particle moves."""
         for i in self.pt.x:
             acc = ti.Vector.zero(self.pt.real, DIM)
             if is_moving(self.pt.kind[i]):
@@ -138,18 +137,21 @@ class MPSStages:
             if is_moving(self.pt.kind[i]):
                 self.pt.v[i] += dt[None] * self.pt.dv[i]
                 self.pt.x[i] += dt[None] * self.pt.v[i]
-        if ti.static(self.collision_distance > 0):
-            for i in self.pt.x:
-                dvi = ti.Vector.zero(self.pt.real, DIM)
-                kind_i = self.pt.kind[i]
-                if kind_i == WATER or kind_i == SEDIMENT:
-                    dvi = self.collision_velocity_change(i)
-                self.pt.dv[i] = dvi
-            for i in self.pt.x:
-                kind_i = self.pt.kind[i]
-                if kind_i == WATER or kind_i == SEDIMENT:
-                    self.pt.v[i] += self.pt.dv[i]
-                    self.pt.x[i] += dt[None] * self.pt.dv[i]
+
+    @ti.kernel
+    def collide(self, dt: ti.template()):
+        """The collision model on r*, for the particles the neighbour build found with a
+        partner closer than the collision distance."""
+        for i in self.pt.x:
+            dvi = ti.Vector.zero(self.pt.real, DIM)
+            kind_i = self.pt.kind[i]
+            if self.cells.has_close[i] and (kind_i == WATER or kind_i == SEDIMENT):
+                dvi = self.collision_velocity_change(i)
+            self.pt.dv[i] = dvi
+        for i in self.pt.x:
+            if self.cells.has_close[i]:
+                self.pt.v[i] += self.pt.dv[i]
+                self.pt.x[i] += dt[None] * self.pt.dv[i]
 
     @ti.kernel
     def compute_number_density(self, beta: ti.f64):
@@ -160,8 +162,10 @@ class MPSStages:
                 xi = self.pt.x[i]
                 n = 0.0
                 for k in range(self.cells.nbr_count[i]):
-                    j = self.cells.nbr[i, k]
-                    n += weight((self.pt.x[j] - xi).norm(), self.c.re_n)
+                    d = self.pt.x[self.cells.nbr[i, k]] - xi
+                    r2 = d.dot(d)
+                    if r2 < self.c.re_n * self.c.re_n:
+                        n += weight(ti.sqrt(r2), self.c.re_n)
                 self.pt.n[i] = n
                 self.pt.surface[i] = 1 if n < beta * self.c.n0 else 0
             else:
@@ -176,22 +180,22 @@ class MPSStages:
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
             if is_moving(self.pt.kind[i]):
+                # sum_j (p_j - p^) e_j = sum_j p_j e_j - p^ sum_j e_j with e_j = r_ij w / r^2:
+                # one pass finds p^ (the minimum) and both sums.
                 xi = self.pt.x[i]
                 p_min = self.pt.p[i]
+                weighted_p = ti.Vector.zero(self.pt.real, DIM)
+                weighted = ti.Vector.zero(self.pt.real, DIM)
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
-                    if self.pt.kind[j] <= WALL:
-                        if (self.pt.x[j] - xi).norm() < self.c.re_n:
-                            p_min = ti.min(p_min, self.pt.p[j])
-                for k in range(self.cells.nbr_count[i]):
-                    j = self.cells.nbr[i, k]
-                    if self.pt.kind[j] <= WALL:
-                        d = self.pt.x[j] - xi
-                        r2 = d.dot(d)
-                        w = weight(ti.sqrt(r2), self.c.re_n)
-                        if w > 0:
-                            grad += (self.pt.p[j] - p_min) / r2 * d * w
-                grad *= coef
+                    d = self.pt.x[j] - xi
+                    r2 = d.dot(d)
+                    if r2 < self.c.re_n * self.c.re_n and self.pt.kind[j] <= WALL:
+                        e = d * (weight(ti.sqrt(r2), self.c.re_n) / r2)
+                        p_min = ti.min(p_min, self.pt.p[j])
+                        weighted_p += self.pt.p[j] * e
+                        weighted += e
+                grad = coef * (weighted_p - p_min * weighted)
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
         for i in self.pt.x:

@@ -19,7 +19,7 @@ from .particles import DUMMY, REMOVED
 
 @ti.data_oriented
 class CellList:
-    def __init__(self, particles, lower, upper, radius, max_neighbours=64):
+    def __init__(self, particles, lower, upper, radius, max_neighbours=64, close_radius=0.0):
         self.particles = particles
         self.radius = float(radius)
         self.max_neighbours = int(max_neighbours)
@@ -36,6 +36,10 @@ class CellList:
         self.nbr = ti.field(ti.i32, (n, self.max_neighbours))
         self.nbr_count = ti.field(ti.i32, n)
         self.overflow = ti.field(ti.i32, ())
+        # Pairs closer than close_radius are rare; flagging them while the distances are at hand
+        # lets the collision stage skip every other particle.
+        self.close_radius = float(close_radius)
+        self.has_close = ti.field(ti.i32, n)
 
     @ti.func
     def cell_coords(self, x):
@@ -70,9 +74,11 @@ class CellList:
                 self.sorted[slot] = i
         # pass 4: every non-dummy particle's neighbours within the radius
         r2 = self.radius * self.radius
+        close2 = self.close_radius * self.close_radius
         self.overflow[None] = 0
         for i in self.nbr_count:
             count = 0
+            close = 0
             kind = self.particles.kind[i]
             if kind != DUMMY and kind != REMOVED:
                 xi = self.particles.x[i]
@@ -86,14 +92,18 @@ class CellList:
                             j = self.sorted[s]
                             if j != i:
                                 d = self.particles.x[j] - xi
-                                if d.dot(d) < r2:
+                                dd = d.dot(d)
+                                if dd < r2:
                                     if count < self.max_neighbours:
                                         self.nbr[i, count] = j
                                     count += 1
+                                    if dd < close2:
+                                        close = 1
             if count > self.max_neighbours:
                 ti.atomic_max(self.overflow[None], count)
                 count = self.max_neighbours
             self.nbr_count[i] = count
+            self.has_close[i] = close
 
     def build(self):
         """Rebuild every list; raises if a particle has more neighbours than the list holds."""

@@ -10,16 +10,21 @@ diagonally dominant wherever a row touches the free surface. The compressibility
 (1/Pa, Ikeda et al. 2001) makes every row strictly dominant, so also a closed body of fluid has
 a unique solution. ``gamma`` is the relaxation factor of the source.
 
-Solved with Jacobi-preconditioned conjugate gradients in kernels, warm-started from the last
-step's pressure, to a relative residual |b - Ap| <= tolerance |b|; the matrix rows sit next to the
+Solved with preconditioned conjugate gradients in kernels, warm-started from the last step's
+pressure, to a relative residual |b - Ap| <= tolerance |b|; the matrix rows sit next to the
 neighbour list, so a product is one gather. Two drivers: the whole solve in one serial kernel
-(CPU, small systems: launch-bound) or a parallel kernel per CG phase (GPU, large systems).
+with an SSOR preconditioner (CPU, small systems: launch-bound), or a parallel kernel per CG phase
+with a Jacobi preconditioner (GPU, large systems).
 """
 
 import taichi as ti
 
 from .mps import weight
 from .particles import DIM, is_moving, takes_pressure
+
+# SSOR relaxation of the one-kernel solver's preconditioner: iterations are flat between 1.3 and
+# 1.6 on the dam break (21 and 19 against Jacobi's 56); the middle of that range.
+SSOR_OMEGA = 1.5
 
 
 @ti.data_oriented
@@ -39,7 +44,13 @@ class PressureSolver:
         real = particles.real
         self.unknown = ti.field(ti.i32, n)
         self.diag = ti.field(real, n)
+        # Off-diagonal row entries, split by column: j < i from the front (n_lower of them), j > i
+        # from the back (n_upper), so each Gauss-Seidel sweep of the SSOR preconditioner reads
+        # only its own triangle. Couplings to Dirichlet and dummy particles are not stored.
         self.off = ti.field(real, (n, cells.max_neighbours))
+        self.col = ti.field(ti.i32, (n, cells.max_neighbours))
+        self.n_lower = ti.field(ti.i32, n)
+        self.n_upper = ti.field(ti.i32, n)
         self.b = ti.field(real, n)
         self.r = ti.field(real, n)
         self.z = ti.field(real, n)
@@ -72,29 +83,55 @@ class PressureSolver:
             if self.unknown[i]:
                 xi = self.pt.x[i]
                 diag = self.compressibility * inv_dt2
+                lower = 0
+                upper = 0
+                last = self.cells.max_neighbours - 1
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
-                    c = 0.0
                     if takes_pressure(self.pt.kind[j]):
                         c = lap * weight((self.pt.x[j] - xi).norm(), self.c.re_lap) / self.pair_density(i, j)
-                    diag += c
-                    self.off[i, k] = -c if self.unknown[j] else 0.0
+                        diag += c
+                        if self.unknown[j] and c > 0:
+                            slot = lower
+                            if j < i:
+                                lower += 1
+                            else:
+                                slot = last - upper
+                                upper += 1
+                            self.off[i, slot] = -c
+                            self.col[i, slot] = j
+                self.n_lower[i] = lower
+                self.n_upper[i] = upper
                 self.diag[i] = diag
                 self.b[i] = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
             else:
                 self.diag[i] = 1.0
                 self.b[i] = 0.0
                 self.pt.p[i] = 0.0
+                self.n_lower[i] = 0
+                self.n_upper[i] = 0
+
+    @ti.func
+    def lower_times(self, i, v: ti.template()):
+        s = 0.0
+        for k in range(self.n_lower[i]):
+            s += self.off[i, k] * v[self.col[i, k]]
+        return s
+
+    @ti.func
+    def upper_times(self, i, v: ti.template()):
+        s = 0.0
+        last = self.cells.max_neighbours - 1
+        for k in range(self.n_upper[i]):
+            s += self.off[i, last - k] * v[self.col[i, last - k]]
+        return s
 
     @ti.func
     def row_times(self, i, v: ti.template()):
-        s = self.diag[i] * v[i]
-        if self.unknown[i]:
-            for k in range(self.cells.nbr_count[i]):
-                s += self.off[i, k] * v[self.cells.nbr[i, k]]
-        return s
+        return self.diag[i] * v[i] + self.lower_times(i, v) + self.upper_times(i, v)
 
-    # Per-particle pieces of Jacobi-preconditioned CG, shared by both drivers below.
+    # Per-particle pieces of CG shared by both drivers below (Jacobi-preconditioned where z is
+    # formed row by row).
     @ti.func
     def start_row(self, i):
         """r = b - A p, z = M^-1 r, d = z; returns (r.z, r.r) of the row."""
@@ -121,39 +158,68 @@ class PressureSolver:
         self.z[i] = z
         return ti.Vector([r * z, r * r])
 
-    # Driver 1: the whole CG inside one kernel, serial. On a CPU with up to ~10^4 unknowns a
-    # kernel launch costs as much as an iteration's arithmetic, so one launch per solve wins;
-    # serial sums are also bit-reproducible whatever the thread count.
+    @ti.func
+    def precondition_ssor(self):
+        """z = M^-1 r for the SSOR preconditioner M = w/(2-w) (D/w + L) (D/w)^-1 (D/w + U):
+        a forward and a backward Gauss-Seidel sweep, serial by nature."""
+        w = SSOR_OMEGA
+        n = self.pt.n_particles
+        for i in range(n):
+            self.z[i] = (self.r[i] - self.lower_times(i, self.z)) * w / self.diag[i]
+        for i in range(n):
+            self.z[i] *= (2.0 - w) / w * self.diag[i] / w
+        for k in range(n):
+            i = n - 1 - k
+            self.z[i] = (self.z[i] - self.upper_times(i, self.z)) * w / self.diag[i]
+
+    @ti.func
+    def dot(self, a: ti.template(), b: ti.template()):
+        s = 0.0
+        for i in range(self.pt.n_particles):
+            s += a[i] * b[i]
+        return s
+
+    # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
+    # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch
+    # per solve wins; being serial it can use Gauss-Seidel sweeps (a third of Jacobi's
+    # iterations on the dam break: 56 -> 19 at w = 1.6, 21 at 1.3, measured with scipy on a
+    # dumped system), and its sums are bit-reproducible whatever the thread count.
     @ti.kernel
     def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64) -> ti.types.vector(3, ti.f64):
         out = ti.Vector([0.0, 0.0, 0.0])
         ti.loop_config(serialize=True)
         for _ in range(1):
-            bb = 0.0
-            sums = ti.Vector([0.0, 0.0])
-            for i in range(self.pt.n_particles):
-                bb += self.b[i] * self.b[i]
-                sums += self.start_row(i)
-            rz = sums[0]
-            rr = sums[1]
+            n = self.pt.n_particles
+            for i in range(n):
+                self.r[i] = self.b[i] - self.row_times(i, self.pt.p)
+            self.precondition_ssor()
+            for i in range(n):
+                self.d[i] = self.z[i]
+            bb = self.dot(self.b, self.b)
+            rz = self.dot(self.r, self.z)
+            rr = self.dot(self.r, self.r)
             target = tol * tol * ti.max(bb, 1e-300)
             it = 0
             while rr > target and it < max_iterations:
                 dad = 0.0
-                for i in range(self.pt.n_particles):
+                for i in range(n):
                     dad += self.product_row(i)
                 if dad <= 0:
                     break
                 alpha = rz / dad
-                sums = ti.Vector([0.0, 0.0])
-                for i in range(self.pt.n_particles):
-                    sums += self.advance_row(i, alpha)
+                rr = 0.0
+                for i in range(n):
+                    self.pt.p[i] += alpha * self.d[i]
+                    r = self.r[i] - alpha * self.Ad[i]
+                    self.r[i] = r
+                    rr += r * r
                 it += 1
-                rr = sums[1]
                 if rr > target:
-                    beta = sums[0] / rz
-                    rz = sums[0]
-                    for i in range(self.pt.n_particles):
+                    self.precondition_ssor()
+                    rz_new = self.dot(self.r, self.z)
+                    beta = rz_new / rz
+                    rz = rz_new
+                    for i in range(n):
                         self.d[i] = self.z[i] + beta * self.d[i]
             out = ti.Vector([it, rr, bb])
         return out

@@ -1,7 +1,8 @@
 """The simulation: a particle store and the stages a scene needs, stepped in time.
 
-One step (SPEC 5): explicit viscosity and gravity, Koshizuka's collision model, neighbour search
-on r*, number density and free surface, pressure Poisson equation, pressure-gradient correction.
+One step (SPEC 5): explicit viscosity and gravity, neighbour search on r*, Koshizuka's collision
+model, number density and free surface, pressure Poisson equation, pressure-gradient correction,
+then (for scenes with bodies) the rigid projection and the DEM contact substeps.
 The neighbour list built on r* is reused by the next step's explicit stage: particles move far
 less than the list radius per step, and the operators apply their own cut-offs.
 """
@@ -59,7 +60,8 @@ class Simulation:
         # The grid spans the tank and room above it for splashes; anything beyond is clamped.
         height = lay.upper[1] - lay.lower[1]
         self.cells = CellList(self.particles, lay.lower, (lay.upper[0], lay.upper[1] + 0.5 * height),
-                              self.constants.re_lap, s.max_neighbours)
+                              self.constants.re_lap, s.max_neighbours,
+                              close_radius=s.collision_distance * s.l0)
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
                              s.collision_distance * s.l0, s.collision_restitution)
         self.pressure = PressureSolver(self.particles, self.cells, self.constants,
@@ -167,6 +169,8 @@ class Simulation:
         run = self.profile.run
         run("predict", self.mps.predict, self.dt)
         run("neighbour_search", self.cells.build)
+        if self.scene.solver.collision_distance > 0:
+            run("collision", self.mps.collide, self.dt)
         run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
         self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
