@@ -1,0 +1,52 @@
+"""The solver's contracts: stages assembled from what a scene holds, repeatable runs, and a
+time step that adapts to (or refuses) a broken Courant limit."""
+
+import numpy as np
+import pytest
+
+from taichi_dem_mps.config import load_scene
+from taichi_dem_mps.solver import Simulation, StepLimitError
+
+
+def test_dam_break_runs_mps_stages_only():
+    sim = Simulation(load_scene("dam_break"))
+    for _ in range(3):
+        sim.step()
+    stages = set(sim.profile.stages)
+    assert sim.bodies is None and sim.dem is None
+    assert {"predict", "neighbour_search", "number_density", "pressure_solve",
+            "pressure_correction"} <= stages
+    assert not stages & {"rigid_projection", "dem_contacts"}
+
+
+def run_steps(n, threads):
+    sim = Simulation(load_scene("dam_break"), threads=threads)
+    for _ in range(n):
+        sim.step()
+    return sim.particles.snapshot()
+
+
+def test_one_thread_is_bit_for_bit_repeatable():
+    a = run_steps(60, threads=1)
+    b = run_steps(60, threads=1)
+    assert np.array_equal(a["x"], b["x"]) and np.array_equal(a["p"], b["p"])
+    assert np.abs(a["v"]).max() > 0.1, "the column has started to move"
+
+
+def test_fixed_step_past_the_courant_limit_is_refused_when_adaptation_is_off():
+    scene = load_scene("dam_break").with_solver(dt=5e-3, adapt_dt=False)
+    sim = Simulation(scene)
+    with pytest.raises(StepLimitError, match="Courant limit 0.5"):
+        sim.advance_to(0.3)
+    assert np.isfinite(sim.particles.snapshot()["x"]).all()
+
+
+def test_fixed_step_past_the_courant_limit_is_shortened():
+    scene = load_scene("dam_break").with_solver(dt=5e-3)
+    sim = Simulation(scene)
+    sim.advance_to(0.3)
+    snap = sim.particles.snapshot()
+    assert sim.reduced_steps > 0 and sim.dt_min < 5e-3
+    speed = np.linalg.norm(snap["v"], axis=1).max()
+    assert speed * sim.dt_min / scene.solver.l0 <= scene.solver.courant_limit * 1.5
+    assert np.isfinite(snap["x"]).all() and np.isfinite(snap["p"]).all()
