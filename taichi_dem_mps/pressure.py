@@ -56,6 +56,8 @@ class PressureSolver:
         self.z = ti.field(real, n)
         self.d = ti.field(real, n)
         self.Ad = ti.field(real, n)
+        self.xh = ti.field(real, n)  # the one-kernel solver's split-system unknown
+        self.t = ti.field(real, n)
         self.sums = ti.Vector.field(3, real, ())
         self.last_iterations = 0
         self.last_residual = 0.0
@@ -159,68 +161,89 @@ class PressureSolver:
         return ti.Vector([r * z, r * r])
 
     @ti.func
-    def precondition_ssor(self):
-        """z = M^-1 r for the SSOR preconditioner M = w/(2-w) (D/w + L) (D/w)^-1 (D/w + U):
-        a forward and a backward Gauss-Seidel sweep, serial by nature."""
-        w = SSOR_OMEGA
-        n = self.pt.n_particles
-        for i in range(n):
-            self.z[i] = (self.r[i] - self.lower_times(i, self.z)) * w / self.diag[i]
-        for i in range(n):
-            self.z[i] *= (2.0 - w) / w * self.diag[i] / w
-        for k in range(n):
-            i = n - 1 - k
-            self.z[i] = (self.z[i] - self.upper_times(i, self.z)) * w / self.diag[i]
-
-    @ti.func
     def dot(self, a: ti.template(), b: ti.template()):
         s = 0.0
         for i in range(self.pt.n_particles):
             s += a[i] * b[i]
         return s
 
+    @ti.func
+    def forward_sweep(self, v: ti.template()):
+        """v <- (D/w + L)^-1 v, in place (row i reads only the rows before it)."""
+        for i in range(self.pt.n_particles):
+            v[i] = (v[i] - self.lower_times(i, v)) * SSOR_OMEGA / self.diag[i]
+
+    @ti.func
+    def backward_sweep(self, v: ti.template(), out: ti.template()):
+        """out <- (D/w + U)^-1 v."""
+        n = self.pt.n_particles
+        for k in range(n):
+            i = n - 1 - k
+            out[i] = (v[i] - self.upper_times(i, out)) * SSOR_OMEGA / self.diag[i]
+
     # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
-    # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch
-    # per solve wins; being serial it can use Gauss-Seidel sweeps (a third of Jacobi's
-    # iterations on the dam break: 56 -> 19 at w = 1.6, 21 at 1.3, measured with scipy on a
-    # dumped system), and its sums are bit-reproducible whatever the thread count.
+    # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch per
+    # solve wins; being serial it can use Gauss-Seidel sweeps (a third of Jacobi's iterations on
+    # the dam break: 56 -> 19 at w = 1.6, 21 at 1.3, measured with scipy on a dumped system), and
+    # its sums are bit-reproducible whatever the thread count. Eisenstat's (1981) form: CG on the
+    # split system A^ = (D/w + L)^-1 A (D/w + U)^-1, whose product is one backward and one forward
+    # sweep (A = (D/w + L) + (D/w + U) + (1 - 2/w) D), so an iteration costs about one product
+    # with A instead of two. The warm start enters as the correction to the last pressure; the
+    # residual tested is the split system's, relative to (D/w + L)^-1 b.
     @ti.kernel
     def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64) -> ti.types.vector(3, ti.f64):
         out = ti.Vector([0.0, 0.0, 0.0])
         ti.loop_config(serialize=True)
         for _ in range(1):
             n = self.pt.n_particles
+            w = SSOR_OMEGA
+            scale = (2.0 - w) / w / w  # N^-1 = (2 - w)/w D/w: the split system's preconditioner
             for i in range(n):
                 self.r[i] = self.b[i] - self.row_times(i, self.pt.p)
-            self.precondition_ssor()
+                self.t[i] = self.b[i]
+                self.xh[i] = 0.0
+            self.forward_sweep(self.r)
+            self.forward_sweep(self.t)
+            bb = self.dot(self.t, self.t)
             for i in range(n):
+                self.z[i] = scale * self.diag[i] * self.r[i]
                 self.d[i] = self.z[i]
-            bb = self.dot(self.b, self.b)
             rz = self.dot(self.r, self.z)
             rr = self.dot(self.r, self.r)
             target = tol * tol * ti.max(bb, 1e-300)
             it = 0
             while rr > target and it < max_iterations:
+                self.backward_sweep(self.d, self.t)
+                for i in range(n):
+                    self.Ad[i] = self.d[i] + (1.0 - 2.0 / w) * self.diag[i] * self.t[i]
+                self.forward_sweep(self.Ad)
                 dad = 0.0
                 for i in range(n):
-                    dad += self.product_row(i)
+                    self.Ad[i] += self.t[i]
+                    dad += self.d[i] * self.Ad[i]
                 if dad <= 0:
                     break
                 alpha = rz / dad
                 rr = 0.0
                 for i in range(n):
-                    self.pt.p[i] += alpha * self.d[i]
+                    self.xh[i] += alpha * self.d[i]
                     r = self.r[i] - alpha * self.Ad[i]
                     self.r[i] = r
                     rr += r * r
                 it += 1
                 if rr > target:
-                    self.precondition_ssor()
-                    rz_new = self.dot(self.r, self.z)
+                    rz_new = 0.0
+                    for i in range(n):
+                        z = scale * self.diag[i] * self.r[i]
+                        self.z[i] = z
+                        rz_new += self.r[i] * z
                     beta = rz_new / rz
                     rz = rz_new
                     for i in range(n):
                         self.d[i] = self.z[i] + beta * self.d[i]
+            self.backward_sweep(self.xh, self.t)
+            for i in range(n):
+                self.pt.p[i] += self.t[i]
             out = ti.Vector([it, rr, bb])
         return out
 
