@@ -22,12 +22,14 @@ def machine():
 
 def bench_mps(args):
     print(f"# dam_break, {args.duration:g} s simulated, dt = {args.dt:g} s (Courant-limited), "
-          f"arch {args.arch}, threads {args.threads or 'all'}, {args.precision}, machine: {machine()}")
+          f"arch {args.arch}, threads {args.threads or 'all'}, {args.precision}, pressure solver "
+          f"{args.pressure_solver}, machine: {machine()}")
     header = ("l0_m", "particles", "steps", "reduced", "steps_per_s", "us_per_particle_step",
               "cg_iters_per_step", "pressure_share", "wall_s_per_sim_s")
     print(" ".join(f"{h:>20}" for h in header))
     for l0 in args.l0:
-        scene = load_scene("dam_break").with_solver(l0=l0, dt=args.dt, precision=args.precision)
+        scene = load_scene("dam_break").with_solver(l0=l0, dt=args.dt, precision=args.precision,
+                                                    pressure_solver=args.pressure_solver)
         sim = Simulation(scene, arch=args.arch, threads=args.threads)
         sim.step()  # compiles every kernel
         sim.profile = StageProfile()
@@ -53,6 +55,7 @@ def main(argv=None):
     mps.add_argument("--precision", choices=("float32", "float64"), default="float64")
     mps.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
     mps.add_argument("--threads", type=int)
+    mps.add_argument("--pressure-solver", choices=("auto", "one_kernel", "kernel_per_phase"), default="auto")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     {"mps": bench_mps}[args.what](args)
     return 0

@@ -103,14 +103,14 @@ class Simulation:
             raise ConfigError(f"dem: {err}") from None
         return bodies, dem
 
-    # Below this many particles a CPU solve is launch-bound and the serial one-kernel CG is
-    # faster than parallel kernels per phase (measured: python -m taichi_dem_mps.bench mps).
-    ONE_KERNEL_MAX_PARTICLES = 20000
-
     def pressure_in_one_kernel(self, arch, n):
+        """On a CPU the serial SSOR solve wins at every size measured: 2.0x faster than the
+        parallel Jacobi kernels even at 24,192 particles on 2 cores (55 against 197 iterations;
+        python -m taichi_dem_mps.bench mps --l0 0.0025 --pressure-solver ...). A GPU needs the
+        parallel kernels."""
         choice = self.scene.solver.pressure_solver
         if choice == "auto":
-            return arch == "cpu" and n <= self.ONE_KERNEL_MAX_PARTICLES
+            return arch == "cpu"
         return choice == "one_kernel"
 
     @staticmethod
