@@ -9,6 +9,16 @@ import numpy as np  # noqa: E402
 from .references import dimensionless_front, front_error, martin_moyce_front  # noqa: E402
 
 
+def finish(fig, ax, path, xlabel, ylabel, legend_loc):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc=legend_loc)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_front(path, t, front, a, g):
     T, Z = dimensionless_front(t, front, a, g)
     T_exp, Z_exp = martin_moyce_front(2)
@@ -19,29 +29,17 @@ def plot_front(path, t, front, a, g):
         ax.set_title(f"dam-break surge front (RMS rel. error {100 * front_error(t, front, a, g):.1f} %)")
     except ValueError:
         ax.set_title("dam-break surge front")
-    ax.set_xlabel(r"$T = t\,\sqrt{2g/a}$")
-    ax.set_ylabel(r"$Z = x/a$")
     ax.set_xlim(0, max(3.5, float(np.max(T))))
     ax.set_ylim(1, 4.2)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    finish(fig, ax, path, r"$T = t\,\sqrt{2g/a}$", r"$Z = x/a$", "upper left")
 
 
 def plot_bottom_pressure(path, t, p, rho, g, h):
     fig, ax = plt.subplots(figsize=(6, 4.2))
     ax.plot(t, p, "-", color="tab:blue", lw=1, label="bottom wall row, mean")
     ax.axhline(rho * g * h, color="k", ls="--", label=r"$\rho g h$")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("pressure (Pa)")
     ax.set_title("still water: bottom pressure")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    finish(fig, ax, path, "t (s)", "pressure (Pa)", "lower right")
 
 
 def plot_rebounds(path, t, height, apex_t, apex_h, target):
@@ -51,11 +49,5 @@ def plot_rebounds(path, t, height, apex_t, apex_h, target):
     e = np.sqrt(np.asarray(apex_h[1:]) / np.asarray(apex_h[:-1]))
     model = 1000 * apex_h[0] * target ** (2 * np.arange(len(apex_h)))
     ax.plot(apex_t, model, "k--", lw=1, label=f"$h_0 e^{{2k}}$, e = {target}")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("height above first touch (mm)")
     ax.set_title(f"drop test: e = {np.mean(e[:3]):.3f} (mean of first 3 bounces)" if len(e) else "drop test")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    finish(fig, ax, path, "t (s)", "height above first touch (mm)", "upper right")

@@ -12,6 +12,23 @@ from taichi_dem_mps.config import ConfigError, load_scene
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def write_mutated(tmp_path, scene, old, new):
+    path = tmp_path / "scene.toml"
+    path.write_text(mutate((SCENES / f"{scene}.toml").read_text(), old, new))
+    return path
+
+
+def assert_refused(proc, needle, out):
+    assert proc.returncode == 2, proc.stderr
+    assert needle in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
 def mutate(text, old, new):
     assert old in text, f"test setup: {old!r} not in the scene"
     return text.replace(old, new, 1)
@@ -34,8 +51,7 @@ CASES = {
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
     (old, new), needle = CASES[case]
-    path = tmp_path / "scene.toml"
-    path.write_text(mutate((SCENES / "dam_break.toml").read_text(), old, new))
+    path = write_mutated(tmp_path, "dam_break", old, new)
     with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
         load_scene(path)
 
@@ -43,26 +59,16 @@ def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
 @pytest.mark.parametrize("case", ["unknown key", "non-positive l0", "block outside the tank"])
 def test_cli_exits_2_with_a_message_and_writes_nothing(case, tmp_path):
     (old, new), needle = CASES[case]
-    path = tmp_path / "scene.toml"
-    path.write_text(mutate((SCENES / "dam_break.toml").read_text(), old, new))
+    path = write_mutated(tmp_path, "dam_break", old, new)
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert needle in proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert not out.exists()
+    assert_refused(run_cli(path, "--out", out), needle, out)
     assert list(tmp_path.iterdir()) == [path], "nothing but the scene file may be left behind"
 
 
 @pytest.mark.parametrize("flag", [["--l0", "0"], ["--dt", "-1e-3"], ["--duration", "nan"]])
 def test_cli_flags_are_checked(flag, tmp_path):
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", "dam_break", "--out", str(out), *flag],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert flag[0] in proc.stderr and "Traceback" not in proc.stderr
-    assert not out.exists()
+    assert_refused(run_cli("dam_break", "--out", out, *flag), flag[0], out)
 
 
 def test_unknown_scene_name_lists_the_known_ones():
@@ -82,14 +88,8 @@ BODY_CASES = {
 @pytest.mark.parametrize("case", sorted(BODY_CASES))
 def test_bad_body_or_dem_setting_is_refused(case, tmp_path):
     (old, new), needle = BODY_CASES[case]
-    path = tmp_path / "scene.toml"
-    path.write_text(mutate((SCENES / "drop_test.toml").read_text(), old, new))
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    assert needle in proc.stderr and "Traceback" not in proc.stderr
-    assert not out.exists()
+    assert_refused(run_cli(write_mutated(tmp_path, "drop_test", old, new), "--out", out), needle, out)
 
 
 def test_overlapping_bodies_are_refused(tmp_path):
@@ -97,6 +97,5 @@ def test_overlapping_bodies_are_refused(tmp_path):
     text += '\n[[bodies]]\nmaterial = "sediment"\nparticles = 4\ncentre = [0.2, 0.12]\n'
     path = tmp_path / "scene.toml"
     path.write_text(text)
-    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(path), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and "bodies[1]: overlaps bodies[0]" in proc.stderr
+    out = tmp_path / "out"
+    assert_refused(run_cli(path, "--out", out), "bodies[1]: overlaps bodies[0]", out)
