@@ -1,9 +1,11 @@
-"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps [options]``.
+"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem [options]``.
 
 ``mps``: the dam break at several spacings, the time step fixed at --dt where the Courant limit
 allows (steps past it are shortened and counted). Prints particles, steps per second, us per
 particle-step, pressure-solver iterations and share of the step, and wall time per simulated
-second. Timings exclude building and the first (compiling) step.
+second. ``dem``: the DEM stage's cost per MPS step at several substep counts for 300 body
+particles (the landslide's solid count) and its share of the whole step. Timings exclude building
+and the first (compiling) step.
 """
 
 import argparse
@@ -12,7 +14,7 @@ import platform
 import sys
 import time
 
-from .config import load_scene
+from .config import load_scene, scene_from_dict
 from .solver import Simulation, StageProfile
 
 
@@ -45,6 +47,42 @@ def bench_mps(args):
         print(" ".join(f"{v:>20.4g}" if isinstance(v, float) else f"{v:>20}" for v in row), flush=True)
 
 
+def cobble_box_scene(substeps):
+    """25 cobbles of 12 particles (300 body particles, the landslide's solid count) resting in
+    a 0.6 m tank on 0.1 m of water."""
+    bodies = [{"material": "sediment", "particles": 12, "centre": [0.06 + 0.1 * (k % 5) + 0.02 * (k // 5 % 2),
+                                                               0.16 + 0.06 * (k // 5)]} for k in range(25)]
+    return scene_from_dict({
+        "name": "cobble_box", "duration": 1.0,
+        "solver": {"l0": 0.01, "dt": 1e-3},
+        "materials": {"water": {"density": 1000.0, "viscosity": 1e-6},
+                      "sediment": {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}},
+        "walls": [{"polygon": [[-0.1, -0.1], [0.7, -0.1], [0.7, 0.6], [0.6, 0.6], [0.6, 0.0],
+                               [0.0, 0.0], [0.0, 0.6], [-0.1, 0.6]]}],
+        "fluids": [{"material": "water", "box": [[0.0, 0.0], [0.6, 0.1]]}],
+        "bodies": bodies,
+        "dem": {"substeps": substeps},
+    })
+
+
+def bench_dem(args):
+    print(f"# 25 cobbles x 12 particles falling into 0.1 m of water, {args.duration:g} s, dt = 1 ms, "
+          f"arch {args.arch}, machine: {machine()}")
+    print(" ".join(f"{h:>18}" for h in ("substeps", "particles", "dem_ms_per_step", "step_ms",
+                                          "dem_share", "mps_steps", "dt_min_s", "u_max_end")))
+    for substeps in args.substeps:
+        sim = Simulation(cobble_box_scene(substeps), arch=args.arch, threads=args.threads)
+        sim.step()
+        sim.profile = StageProfile()
+        t0 = time.perf_counter()
+        sim.advance_to(args.duration)
+        wall = time.perf_counter() - t0
+        calls, dem_s = sim.profile.stages["dem_contacts"]
+        print(" ".join(f"{v:>18.4g}" if isinstance(v, float) else f"{v:>18}" for v in (
+            substeps, sim.particles.n_particles, 1e3 * dem_s / calls, 1e3 * wall / calls,
+            dem_s / wall, calls, sim.dt_min, float(sim.mps.u_max[None]))), flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.bench")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -56,8 +94,13 @@ def main(argv=None):
     mps.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
     mps.add_argument("--threads", type=int)
     mps.add_argument("--pressure-solver", choices=("auto", "one_kernel", "kernel_per_phase"), default="auto")
+    dem = sub.add_parser("dem", help="DEM stage cost per MPS step against the substep count")
+    dem.add_argument("--substeps", type=int, nargs="+", default=[10, 30, 100])
+    dem.add_argument("--duration", type=float, default=0.5)
+    dem.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    dem.add_argument("--threads", type=int)
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    {"mps": bench_mps}[args.what](args)
+    {"mps": bench_mps, "dem": bench_dem}[args.what](args)
     return 0
 
 

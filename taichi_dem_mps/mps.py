@@ -102,13 +102,16 @@ class MPSStages:
 
     @ti.func
     def collision_velocity_change(self, i):
-        """Koshizuka's collision model: pairs of fluid particles closer than the collision
+        """Koshizuka's collision model: pairs of moving particles closer than the collision
         distance that still approach exchange the approaching part of their normal velocity
         as an inelastic collision. Keeps particles from clumping where the pressure solve is
-        noisy (splashes, impacts)."""
+        noisy (splashes, impacts). Fluid against a body member counts too (the member's share is
+        then averaged into its body by the rigid projection; without it water was squeezed into a
+        landing cobble and shot out at 44 m/s); body against body is left to the DEM contacts."""
         dist = self.collision_distance
         e = self.collision_restitution
         dvi = ti.Vector.zero(self.pt.real, DIM)
+        kind_i = self.pt.kind[i]
         xi = self.pt.x[i]
         vi = self.pt.v[i]
         mi = self.pt.rho[i]
@@ -116,7 +119,8 @@ class MPSStages:
             j = self.cells.nbr[i, k]
             d = self.pt.x[j] - xi
             r2 = d.dot(d)
-            if r2 < dist * dist and r2 > 0 and (self.pt.kind[j] == WATER or self.pt.kind[j] == SEDIMENT):
+            kind_j = self.pt.kind[j]
+            if r2 < dist * dist and r2 > 0 and is_moving(kind_j) and not (kind_i == BODY and kind_j == BODY):
                 nrm = d / ti.sqrt(r2)
                 approach = (vi - self.pt.v[j]).dot(nrm)
                 if approach > 0:
@@ -145,7 +149,7 @@ class MPSStages:
         for i in self.pt.x:
             dvi = ti.Vector.zero(self.pt.real, DIM)
             kind_i = self.pt.kind[i]
-            if self.cells.has_close[i] and (kind_i == WATER or kind_i == SEDIMENT):
+            if self.cells.has_close[i] and is_moving(kind_i):
                 dvi = self.collision_velocity_change(i)
             self.pt.dv[i] = dvi
         for i in self.pt.x:
