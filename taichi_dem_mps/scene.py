@@ -37,6 +37,8 @@ def parse_args(argv):
     ap.add_argument("--threads", type=int, help="CPU threads (1 makes a run bit-for-bit repeatable)")
     ap.add_argument("--no-video", action="store_true", help="skip the MP4/GIF")
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
+    ap.add_argument("--vtk", action="store_true",
+                    help="also write ParaView particle files (vtk/NAME_*.vtu and NAME.vtu.series) at the frame times")
     ap.add_argument("--force", action="store_true", help="replace an existing output folder")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
     return ap.parse_args(argv)
@@ -132,17 +134,21 @@ def simulate(sim, recorders, frames, duration, interval, progress):
 
 
 class Frames:
-    """Video frames sampled in simulated time."""
+    """Outputs sampled in simulated time at the frame rate: video frames and/or VTK files."""
 
-    def __init__(self, writer, times, view, l0):
+    def __init__(self, writer, vtk, times, view, l0):
         self.writer = writer
+        self.vtk = vtk
         self.times = times
         self.view = view
         self.l0 = l0
 
     def render(self, t, snap):
         from .render import render_frame
-        self.writer.append(render_frame(snap, self.view, t=t, size=(960, 480), l0=self.l0))
+        if self.writer is not None:
+            self.writer.append(render_frame(snap, self.view, t=t, size=(960, 480), l0=self.l0))
+        if self.vtk is not None:
+            self.vtk.write(t, snap)
 
 
 def write_series(folder, recorder, rows):
@@ -212,13 +218,22 @@ def run(args):
         recorders = recorders_for(sim)
         progress = Progress(scene.duration, not args.quiet)
         t1 = time.perf_counter()
+        view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
+        vtk = None
+        if args.vtk:
+            from .vtk import VTKSeries
+            (work / "vtk").mkdir()
+            vtk = VTKSeries(work / "vtk", scene.name)
+        times = list(frame_times(scene.duration, args.fps))
         if args.no_video:
-            series = simulate(sim, recorders, None, scene.duration, scene.output.interval, progress)
+            frames = Frames(None, vtk, times, view, scene.solver.l0) if vtk else None
+            series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
         else:
-            view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
             with VideoWriter(work, scene.name, fps=args.fps) as writer:
-                frames = Frames(writer, list(frame_times(scene.duration, args.fps)), view, scene.solver.l0)
+                frames = Frames(writer, vtk, times, view, scene.solver.l0)
                 series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
+        if vtk is not None:
+            vtk.close()
         wall = time.perf_counter() - t1
         progress.close()
         for r in recorders:
