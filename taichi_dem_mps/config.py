@@ -49,7 +49,10 @@ class SolverConfig:
     max_pressure_iterations: int = 2000
     collision_distance: float = 0.5  # x l0, Koshizuka's collision model
     collision_restitution: float = 0.2  # Koshizuka's collision model
-    max_neighbours: int = 64  # list capacity; 2.1/3.1 l0 radii hold ~12/29 on a lattice
+    max_neighbours: int = 64
+    # Blow-up watch: a moving particle faster than this stops the run with a report. 50 m/s is
+    # ~10x the fastest flow in the shipped scenes (dam-break front ~4.4 m/s, a 1 m fall 4.4 m/s).
+    max_speed: float = 50.0  # list capacity; 2.1/3.1 l0 radii hold ~12/29 on a lattice
 
 
 @dataclass(frozen=True)
@@ -246,6 +249,7 @@ def _solver(table, path="solver"):
         "collision_distance": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
         "collision_restitution": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
         "max_neighbours": lambda v, p: _number(v, p, integer=True, minimum=8, maximum=512),
+        "max_speed": lambda v, p: _number(v, p, positive=True),
     }
     cfg = _dataclass_table(SolverConfig, table, path, checks)
     if cfg.re_laplacian < cfg.re_number_density:

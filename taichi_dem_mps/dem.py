@@ -46,6 +46,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from .failures import SimulationFailure
 from .particles import BODY, SEDIMENT, WALL
 from .rigid import cross2, spin_velocity, wrap_angle
 
@@ -518,7 +519,7 @@ class DEMContacts:
         dt = float(dt_mps) / self.substeps
         if not dt <= self.stable_dt:
             need = int(math.ceil(float(dt_mps) / self.stable_dt))
-            raise ValueError(
+            raise DEMStepError(
                 f"substeps={self.substeps} gives a DEM step of {dt:.3g} s, above the stability limit "
                 f"{self.stable_dt:.3g} s of k_n={self.k_n:g} N/m on m_eff={self.m_eff_min:.3g} kg/m: "
                 f"use substeps >= {need} (suggest_substeps gives "
@@ -541,5 +542,9 @@ class DEMContacts:
             self.end_stage()
 
 
-class ContactOverflow(RuntimeError):
+class DEMStepError(SimulationFailure, ValueError):
+    """The DEM substep is past the contact's stability limit (dem.substeps too few)."""
+
+
+class ContactOverflow(SimulationFailure):
     pass

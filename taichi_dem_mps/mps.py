@@ -85,6 +85,7 @@ class MPSStages:
         self.collision_distance = float(collision_distance)
         self.collision_restitution = float(collision_restitution)
         self.u_max = ti.field(particles.real, ())
+        self.non_finite = ti.field(ti.i32, ())
 
     @ti.func
     def viscous_and_gravity_acceleration(self, i):
@@ -179,7 +180,8 @@ class MPSStages:
     def correct_by_pressure_gradient(self, dt: ti.template()):
         """u' = -(dt/rho_i) <grad p>_i with the minimum-pressure form; u += u', r += dt u'
         (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum. Also leaves
-        the largest speed in u_max for the next step's time-step choice."""
+        the largest speed in u_max for the next step's time-step choice, and counts particles
+        whose speed or position is not finite (NaN fails every comparison)."""
         coef = DIM / self.c.n0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
@@ -202,8 +204,12 @@ class MPSStages:
                 grad = coef * (weighted_p - p_min * weighted)
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
+        self.non_finite[None] = 0
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
                 self.pt.v[i] += self.pt.dv[i]
                 self.pt.x[i] += dt[None] * self.pt.dv[i]
-                ti.atomic_max(self.u_max[None], self.pt.v[i].norm())
+                speed = self.pt.v[i].norm()
+                ti.atomic_max(self.u_max[None], speed)
+                if not (speed < 1e30 and ti.abs(self.pt.x[i][0]) < 1e30 and ti.abs(self.pt.x[i][1]) < 1e30):
+                    self.non_finite[None] += 1

@@ -14,6 +14,7 @@ import math
 
 import taichi as ti
 
+from .failures import SimulationFailure
 from .particles import DUMMY, REMOVED
 
 
@@ -115,5 +116,5 @@ class CellList:
                 f"{self.max_neighbours} the list holds: particles are piling on top of each other")
 
 
-class NeighbourOverflow(RuntimeError):
+class NeighbourOverflow(SimulationFailure):
     pass

@@ -19,6 +19,7 @@ with a Jacobi preconditioner (GPU, large systems).
 
 import taichi as ti
 
+from .failures import SimulationFailure
 from .mps import weight
 from .particles import DIM, is_moving, takes_pressure
 
@@ -315,5 +316,5 @@ class PressureSolver:
         return it
 
 
-class PressureSolveError(RuntimeError):
+class PressureSolveError(SimulationFailure):
     pass

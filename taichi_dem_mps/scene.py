@@ -19,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from .config import ConfigError, load_scene
+from .failures import SimulationFailure
 
 REPO_RENDERS = Path(__file__).resolve().parent.parent / "renders"
 
@@ -273,6 +274,9 @@ def main(argv=None):
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except SimulationFailure as err:
+        print(f"simulation stopped: {err}", file=sys.stderr)
+        return 3
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
     return 0

@@ -15,6 +15,7 @@ import taichi as ti
 
 from . import runtime
 from .config import ConfigError
+from .failures import SimulationFailure
 from .geometry import build_layout
 from .mps import MPSConstants, MPSStages
 from .neighbours import CellList
@@ -22,8 +23,12 @@ from .particles import DUMMY, KIND_NAMES, WALL, WATER, SEDIMENT, BODY, Particles
 from .pressure import PressureSolver
 
 
-class StepLimitError(RuntimeError):
+class StepLimitError(SimulationFailure):
     """A fixed time step breaks a stability limit and the scene forbids adapting it."""
+
+
+class BlowUp(SimulationFailure):
+    """A particle went non-finite or faster than solver.max_speed."""
 
 
 class StageProfile:
@@ -180,9 +185,30 @@ class Simulation:
             run("dem_contacts", self.dem.run, dt)
         self.t += dt
         self.steps += 1
+        self.watch_for_blow_up()
         self.dt_min = min(self.dt_min, dt)
         self.dt_max = max(self.dt_max, dt)
         return dt
+
+    def watch_for_blow_up(self):
+        limit = self.scene.solver.max_speed
+        bad = self.mps.non_finite[None]
+        u_max = self.mps.u_max[None]
+        if not bad and u_max <= limit:
+            return
+        snap = self.particles.snapshot()
+        speed = np.linalg.norm(snap["v"], axis=1)
+        finite = np.isfinite(speed) & np.isfinite(snap["x"]).all(axis=1)
+        worst = np.flatnonzero(~finite) if bad else np.argsort(-np.where(finite, speed, 0))[:5]
+        worst = worst[:5]
+        who = ", ".join(f"#{i} ({KIND_NAMES[int(snap['kind'][i])]} at x = {snap['x'][i, 0]:.3f}, "
+                        f"y = {snap['x'][i, 1]:.3f} m, {speed[i]:.3g} m/s)" for i in worst)
+        what = f"{bad} particles are not finite" if bad else \
+            f"speed {u_max:.3g} m/s exceeds solver.max_speed = {limit:g} m/s"
+        cause = ("a step too long for the pressure solve or the DEM springs, particles squeezed "
+                 "against a wall or a clast, or a material far outside the usual range: lower "
+                 "solver.dt or solver.courant_limit")
+        raise BlowUp(f"step {self.steps}, t = {self.t:.4f} s: {what}; worst: {who}. Likely cause: {cause}")
 
     def advance_to(self, t_target):
         """Step until t_target is reached or passed. Steps are never shortened to land on it:

@@ -50,3 +50,24 @@ def test_fixed_step_past_the_courant_limit_is_shortened():
     speed = np.linalg.norm(snap["v"], axis=1).max()
     assert speed * sim.dt_min / scene.solver.l0 <= scene.solver.courant_limit * 1.5
     assert np.isfinite(snap["x"]).all() and np.isfinite(snap["p"]).all()
+
+
+def test_blow_up_watch_names_step_time_and_particles():
+    from taichi_dem_mps.solver import BlowUp
+    sim = Simulation(load_scene("dam_break").with_solver(max_speed=0.5))
+    with pytest.raises(BlowUp, match=r"step \d+, t = .* exceeds solver.max_speed = 0.5 m/s; worst: #\d+ \(water"):
+        sim.advance_to(0.3)
+
+
+def test_cli_reports_a_refused_step_without_traceback(tmp_path):
+    import subprocess
+    import sys
+    scene = tmp_path / "scene.toml"
+    text = open(load_scene("dam_break").source).read()
+    scene.write_text(text.replace("dt = 1e-3  # s", "dt = 5e-3  # s\nadapt_dt = false"))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(scene), "--out", str(out),
+                           "--no-video", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr
+    assert "Courant limit" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
