@@ -7,7 +7,7 @@ path and what is allowed; the physics never sees text.
 import difflib
 import math
 import sys
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 if sys.version_info >= (3, 11):

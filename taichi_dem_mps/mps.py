@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .particles import BODY, DIM, DUMMY, REMOVED, SEDIMENT, WALL, WATER, is_moving
+from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_moving
 
 
 def lattice_constants(re, l0):

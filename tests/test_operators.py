@@ -2,7 +2,6 @@
 correction step, the Laplacian of the viscosity step and of the pressure Poisson matrix."""
 
 import numpy as np
-import pytest
 
 from taichi_dem_mps.config import scene_from_dict
 from taichi_dem_mps.particles import WATER
