@@ -72,7 +72,7 @@ class Simulation:
         self.pressure = PressureSolver(self.particles, self.cells, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
-                                       self.pressure_in_one_kernel(arch, n))
+                                       self.pressure_in_one_kernel(arch))
         self.mps.u_max[None] = 0.0  # the store starts at rest
         self.bodies, self.dem = self.build_solid_stages()
         self.dt = ti.field(self.real, ())
@@ -108,7 +108,7 @@ class Simulation:
             raise ConfigError(f"dem: {err}") from None
         return bodies, dem
 
-    def pressure_in_one_kernel(self, arch, n):
+    def pressure_in_one_kernel(self, arch):
         """On a CPU the serial SSOR solve wins at every size measured: 2.0x faster than the
         parallel Jacobi kernels even at 24,192 particles on 2 cores (55 against 197 iterations;
         python -m taichi_dem_mps.bench mps --l0 0.0025 --pressure-solver ...). A GPU needs the
