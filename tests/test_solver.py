@@ -71,3 +71,22 @@ def test_cli_reports_a_refused_step_without_traceback(tmp_path):
     assert proc.returncode == 3, proc.stderr
     assert "Courant limit" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_both_pressure_drivers_solve_the_same_system():
+    """The CPU one-kernel solve (SSOR, Eisenstat form) and the GPU-style per-phase kernels
+    (Jacobi) reach the same pressure at a tight tolerance."""
+    sim = Simulation(load_scene("dam_break").with_solver(pressure_tolerance=1e-10))
+    for _ in range(80):
+        sim.step()
+    ps = sim.pressure
+    start = sim.particles.p.to_numpy()
+    solutions = []
+    for one_kernel in (True, False):
+        sim.particles.p.from_numpy(start)
+        ps.one_kernel = one_kernel
+        ps.solve(sim.dt)
+        solutions.append(sim.particles.p.to_numpy())
+    scale = np.abs(solutions[0]).max()
+    assert scale > 1000.0  # Pa: the column is loaded
+    assert np.abs(solutions[0] - solutions[1]).max() < 1e-6 * scale
