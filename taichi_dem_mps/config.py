@@ -40,8 +40,9 @@ class SolverConfig:
     # Relaxation of the PPE source, a standard choice in explicit-collision MPS codes; measured in
     # tests/test_dam_break.py against Martin & Moyce.
     relaxation: float = 0.2
-    # Relative CG residual: 1e-4 changes the dam-break pressure by < 0.1 % of its peak against
-    # 1e-8 (measured, bench tradeoff) at half the iterations.
+    # Relative CG residual (of the SSOR-split system on the CPU, see pressure.py). Measured on the
+    # dam break after 150 steps: 1e-4 takes 5 iterations from the warm start where 1e-8 takes 25,
+    # and the pressures differ by 0.02 % of the peak (3772 Pa).
     pressure_tolerance: float = 1e-4
     # "one_kernel": whole CG in one serial kernel (launch-bound CPU runs); "kernel_per_phase":
     # parallel kernels (GPU, big systems); "auto" picks by backend and size (solver.py).

@@ -50,13 +50,12 @@ class Energy:
     header = ("t", "kinetic_energy")
 
     def __init__(self, sim):
-        lay = sim.layout
-        self.moving = np.isin(lay.kind, (WATER, SEDIMENT, BODY))
-        self.mass = sim.material_fields(lay)[0] * sim.scene.solver.l0 ** 2
+        self.moving = np.isin(sim.layout.kind, (WATER, SEDIMENT, BODY))
+        self.area = sim.scene.solver.l0 ** 2
 
     def sample(self, t, snap):
         v2 = (snap["v"][self.moving] ** 2).sum(axis=1)
-        return (t, float(0.5 * (self.mass[self.moving] * v2).sum()))
+        return (t, float(0.5 * self.area * (snap["rho"][self.moving] * v2).sum()))
 
 
 class BodyHeight:

@@ -11,8 +11,9 @@ diagonally dominant wherever a row touches the free surface. The compressibility
 a unique solution. ``gamma`` is the relaxation factor of the source.
 
 Solved with preconditioned conjugate gradients in kernels, warm-started from the last step's
-pressure, to a relative residual |b - Ap| <= tolerance |b|; the matrix rows sit next to the
-neighbour list, so a product is one gather. Two drivers: the whole solve in one serial kernel
+pressure, to a relative residual <= tolerance (|b - Ap| / |b| for the per-phase driver; the same
+for the SSOR-split system in the one-kernel driver); the matrix rows sit next to the neighbour
+list, so a product is one gather. Two drivers: the whole solve in one serial kernel
 with an SSOR preconditioner (CPU, small systems: launch-bound), or a parallel kernel per CG phase
 with a Jacobi preconditioner (GPU, large systems).
 """

@@ -18,6 +18,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from .config import ConfigError, load_scene
 from .failures import SimulationFailure
 
@@ -162,9 +164,8 @@ def write_series(folder, recorder, rows):
 
 def report_series(sim, folder, series):
     """Plots and figures of merit for the series a scene records."""
-    from .plots import plot_bottom_pressure, plot_front
+    from .plots import plot_bottom_pressure, plot_front  # matplotlib: only once a run has ended
     from .references import front_error
-    import numpy as np
     out = sim.scene.output
     g = abs(sim.scene.gravity[1])
     report = {}
@@ -179,7 +180,7 @@ def report_series(sim, folder, series):
             report["front_note"] = str(err)
     if "bottom_pressure" in series:
         t, p = np.array(series["bottom_pressure"]).T
-        rho = sim.layout.materials[0].density
+        rho = next(m.density for m in sim.layout.materials if m.phase == "water")
         h = out.bottom_pressure.depth
         plot_bottom_pressure(folder / "bottom_pressure.png", t, p, rho, g, h)
         last = t >= t[-1] - 1.0
@@ -202,6 +203,7 @@ def report_series(sim, folder, series):
 
 
 def run(args):
+    # Taichi is imported only here, after the scene has been read: a bad scene is refused at once.
     from .diagnostics import recorders_for
     from .solver import Simulation
     from .video import VideoWriter, frame_times

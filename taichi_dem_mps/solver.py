@@ -9,6 +9,7 @@ less than the list radius per step, and the operators apply their own cut-offs.
 
 import time
 from collections import OrderedDict
+from dataclasses import asdict
 
 import numpy as np
 import taichi as ti
@@ -223,5 +224,4 @@ class Simulation:
         return {KIND_NAMES[k]: int((kinds == k).sum()) for k in (WATER, SEDIMENT, BODY, WALL, DUMMY)}
 
     def settings(self):
-        from dataclasses import asdict
         return asdict(self.scene.solver)
