@@ -94,6 +94,34 @@ class Body:
 
 
 @dataclass(frozen=True)
+class Clasts:
+    """``count`` compact clasts of ``particles`` particles each, of ``material``."""
+    particles: int
+    count: int
+    material: str
+
+
+@dataclass(frozen=True)
+class Fill:
+    """A pile of ``solid_particles`` solid particles in ``region``, filled from the lowest lattice
+    sites up (so its top is flat): the clasts first, spread evenly through the pile, then sediment
+    fluid of ``material`` in the sites between them. Without a material the clasts are stacked
+    from the bottom up and the gaps between them stay empty."""
+    region: Region
+    solid_particles: int
+    clasts: tuple = ()
+    material: str = None
+
+
+@dataclass(frozen=True)
+class PackingConfig:
+    """The pre-computation that lets a fill settle behind its gates before t = 0 (SPEC 7)."""
+    max_time: float = 2.0  # s; a choice: the landslide piles settle in 0.4-0.8 s (README)
+    rest_speed: float = 0.02  # m/s; settled once the fill's RMS speed is below this
+    min_time: float = 0.2  # s; never stop before the pile has had time to start moving
+
+
+@dataclass(frozen=True)
 class DEMConfig:
     k_n: float = 1.0e6  # N/m, the paper
     k_s: float = 1.0e5  # N/m, the paper
@@ -123,11 +151,27 @@ class ReboundOutput:
 
 
 @dataclass(frozen=True)
+class GaugeOutput:
+    x: tuple  # gauge positions (m)
+    level: float  # still-water level (m): eta = surface - level
+    width: float = 0.04  # m: the water column a gauge averages over (4 l0 at the default l0)
+
+
+@dataclass(frozen=True)
+class SlideOutput:
+    level: float  # still-water level (m): a solid particle below it has entered the water
+    slope: float  # slope angle (degrees) of the bed the slide runs down, toe at x = 0, y = 0
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     interval: float = 0.01  # s between recorded samples
     front: FrontOutput = None
     bottom_pressure: BottomPressureOutput = None
     rebounds: ReboundOutput = None
+    gauges: GaugeOutput = None
+    slide: SlideOutput = None
+    snapshots: tuple = ()  # s: times at which a PNG of the scene is written
 
 
 @dataclass(frozen=True)
@@ -143,6 +187,9 @@ class SceneConfig:
     output: OutputConfig
     bodies: tuple = ()
     dem: DEMConfig = DEMConfig()
+    gates: tuple = ()  # wall Regions that stand during packing and are removed at t = 0
+    fills: tuple = ()
+    packing: PackingConfig = PackingConfig()
     source: str = ""
 
     def with_solver(self, **changes):
@@ -291,7 +338,8 @@ def _list_of_tables(value, path):
 
 
 def _output(table, path="output"):
-    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds"), path)
+    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds", "gauges", "slide",
+                        "snapshots"), path)
     interval = _number(table.get("interval", 0.01), f"{path}.interval", positive=True)
     front = bottom = None
     if "front" in table:
@@ -310,11 +358,35 @@ def _output(table, path="output"):
     if "rebounds" in table:
         rebounds = _dataclass_table(ReboundOutput, table["rebounds"], f"{path}.rebounds",
                                     {"body": lambda v, p: _number(v, p, integer=True, minimum=0)})
-    return OutputConfig(interval, front, bottom, rebounds)
+    gauges = slide = None
+    if "gauges" in table:
+        gauges = _dataclass_table(GaugeOutput, table["gauges"], f"{path}.gauges", {
+            "x": _number_list, "level": _number,
+            "width": lambda v, p: _number(v, p, positive=True)})
+        for key in ("x", "level"):
+            if key not in table["gauges"]:
+                raise ConfigError(f"{path}.gauges.{key}: missing (gauge x positions and the still-water "
+                                  f"level, metres)")
+    if "slide" in table:
+        slide = _dataclass_table(SlideOutput, table["slide"], f"{path}.slide", {
+            "level": _number, "slope": lambda v, p: _number(v, p, positive=True, maximum=89.0)})
+        for key in ("level", "slope"):
+            if key not in table["slide"]:
+                raise ConfigError(f"{path}.slide.{key}: missing (still-water level in m, slope in degrees)")
+    snapshots = ()
+    if "snapshots" in table:
+        snapshots = tuple(sorted(_number_list(table["snapshots"], f"{path}.snapshots", minimum=0.0)))
+    return OutputConfig(interval, front, bottom, rebounds, gauges, slide, snapshots)
+
+
+def _number_list(value, path, **limits):
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{path}: expected a non-empty list of numbers, got {value!r}")
+    return tuple(_number(v, f"{path}[{k}]", **limits) for k, v in enumerate(value))
 
 
 TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",
-            "output", "bodies", "dem")
+            "output", "bodies", "dem", "gates", "fills", "packing")
 
 
 def _body(t, path, materials):
@@ -338,6 +410,46 @@ def _body(t, path, materials):
     if "origin" not in t:
         raise ConfigError(f"{path}.origin: missing; the bottom-left cell's centre [x, y]")
     return Body(mat, mask=tuple(mask), origin=_point(t["origin"], f"{path}.origin"))
+
+
+def _fill(t, path, materials):
+    _check_keys(t, ("box", "polygon", "solid_particles", "clasts", "material"), path)
+    if "solid_particles" not in t:
+        raise ConfigError(f"{path}.solid_particles: missing; how many solid particles the pile holds")
+    total = _number(t["solid_particles"], f"{path}.solid_particles", integer=True, minimum=1)
+    material = None
+    if "material" in t:
+        material = _string(t["material"], f"{path}.material", tuple(materials))
+    clasts = []
+    for k, c in enumerate(_list_of_tables(t.get("clasts", []), f"{path}.clasts")):
+        cp = f"{path}.clasts[{k}]"
+        _check_keys(c, ("particles", "count", "material"), cp)
+        for key in ("particles", "count"):
+            if key not in c:
+                raise ConfigError(f"{cp}.{key}: missing (particles per clast, number of clasts)")
+        n = _number(c["particles"], f"{cp}.particles", integer=True)
+        if n < 2:
+            raise ConfigError(f"{cp}.particles: a rigid body needs at least 2 particles, got {n}")
+        count = _number(c["count"], f"{cp}.count", integer=True, minimum=1)
+        mat = c.get("material", material)
+        if mat is None:
+            raise ConfigError(f"{cp}.material: missing (the fill has no material to inherit); one of "
+                              f"{', '.join(materials)}")
+        clasts.append(Clasts(n, count, _string(mat, f"{cp}.material", tuple(materials))))
+    in_clasts = sum(c.particles * c.count for c in clasts)
+    if in_clasts > total or (material is None and in_clasts != total):
+        raise ConfigError(f"{path}.solid_particles: {total}, but the clasts hold {in_clasts}; with a "
+                          f"fill material the clasts may hold at most solid_particles, without one exactly")
+    return Fill(_region(t, path), total, tuple(clasts), material)
+
+
+def _packing(table, path="packing"):
+    pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
+    cfg = _dataclass_table(PackingConfig, table, path, {"max_time": pos, "rest_speed": pos,
+                                                        "min_time": lambda v, p: _number(v, p, minimum=0.0)})
+    if cfg.min_time > cfg.max_time:
+        raise ConfigError(f"{path}.min_time: must be <= max_time ({cfg.max_time}); got {cfg.min_time}")
+    return cfg
 
 
 def _dem(table, path="dem"):
@@ -376,8 +488,12 @@ def scene_from_dict(data, source=""):
     bodies = tuple(_body(t, f"bodies[{k}]", materials)
                    for k, t in enumerate(_list_of_tables(data.get("bodies", []), "bodies")))
     dem = _dem(data.get("dem", {}))
+    gates = tuple(_region(t, f"gates[{k}]") for k, t in enumerate(_list_of_tables(data.get("gates", []), "gates")))
+    fills = tuple(_fill(t, f"fills[{k}]", materials)
+                  for k, t in enumerate(_list_of_tables(data.get("fills", []), "fills")))
+    packing = _packing(data.get("packing", {}))
     scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
-                        tuple(fluids), output, bodies, dem, source)
+                        tuple(fluids), output, bodies, dem, gates, fills, packing, source)
     _check_geometry(scene)
     if output.rebounds is not None and output.rebounds.body >= len(bodies):
         raise ConfigError(f"output.rebounds.body: the scene has {len(bodies)} bodies, "
@@ -387,10 +503,13 @@ def scene_from_dict(data, source=""):
 
 def _check_geometry(scene):
     (wx0, wy0), (wx1, wy1) = tank_bounds(scene)
-    for k, block in enumerate(scene.fluids):
-        (x0, y0), (x1, y1) = block.region.bounds
+    blocks = [(f"fluids[{k}]", b.region) for k, b in enumerate(scene.fluids)]
+    blocks += [(f"fills[{k}]", f.region) for k, f in enumerate(scene.fills)]
+    blocks += [(f"gates[{k}]", g) for k, g in enumerate(scene.gates)]
+    for path, region in blocks:
+        (x0, y0), (x1, y1) = region.bounds
         if x0 < wx0 or x1 > wx1 or y0 < wy0:
-            raise ConfigError(f"fluids[{k}]: block [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m lies "
+            raise ConfigError(f"{path}: block [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m lies "
                               f"outside the tank [{wx0:g}, {wx1:g}] x [{wy0:g}, ...] m")
 
 
@@ -415,12 +534,40 @@ def resolve_scene_path(name_or_path):
     return candidate
 
 
-def load_scene(name_or_path):
-    path = resolve_scene_path(name_or_path)
+def read_toml(path):
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file") from None
-    return scene_from_dict(data, source=str(path))
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot be read ({err.strerror})") from None
+
+
+def merged(base, over):
+    """``over`` laid on ``base``: tables merge key by key, anything else is replaced."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def read_scene_data(path, seen=()):
+    """A scene file's table, with its ``base`` (a scene file it builds on, relative to it, without
+    the .toml) read first and overlaid: scenes that share a tank say so once."""
+    data = read_toml(path)
+    if "base" not in data:
+        return data
+    base = _string(data.pop("base"), f"{path}: base")
+    base_path = (path.parent / base).with_suffix(".toml")
+    if base_path.resolve() in seen:
+        raise ConfigError(f"{path}: base: {base!r} includes itself")
+    if not base_path.is_file():
+        raise ConfigError(f"{path}: base: no scene file {base_path}")
+    return merged(read_scene_data(base_path, seen + (path.resolve(),)), data)
+
+
+def load_scene(name_or_path):
+    path = resolve_scene_path(name_or_path)
+    return scene_from_dict(read_scene_data(path), source=str(path))

@@ -1,5 +1,7 @@
 """Time series a scene records while it runs, each sampled at the output interval."""
 
+import math
+
 import numpy as np
 
 from .particles import BODY, SEDIMENT, WALL, WATER
@@ -78,6 +80,112 @@ class BodyHeight:
         return (t, float(snap["x"][self.members, 1].mean() - self.touch))
 
 
+class WaveGauges:
+    """Water-surface elevation eta at each gauge x, from the volume of fluid over the bed: each
+    moving particle stands for an l0 x l0 cell, and the cells are spread over x by a tent
+    kernel of half-width width/2 centred on the gauge, so depth = sum_i l0^2 tent(x_i - x_g).
+    The tent sums to exactly 1 over a lattice column spacing that divides the half-width, so the
+    initial lattice reads eta = 0, and eta moves continuously as particles move. A splash
+    particle passing over the gauge adds at most one cell's share (l0^2 / (width/2): 5 mm at the
+    defaults) while it is inside, where the highest particle would jump by the splash height.
+    The bed is the top face of the wall row under the gauge."""
+
+    name = "gauges"
+
+    def __init__(self, sim, cfg):
+        lay = sim.layout
+        l0 = sim.scene.solver.l0
+        self.x = np.asarray(cfg.x, dtype=np.float64)
+        self.level = cfg.level
+        self.cell = l0 * l0
+        self.half = 0.5 * cfg.width
+        self.moving = np.isin(lay.kind, (WATER, SEDIMENT, BODY))
+        walls = lay.x[lay.kind == WALL]
+        self.bed = np.empty(len(self.x))
+        for k, xg in enumerate(self.x):
+            under = walls[np.abs(walls[:, 0] - xg) < max(self.half, l0)]
+            if under.size == 0:
+                raise ValueError(f"output.gauges.x[{k}]: no wall under the gauge at x = {xg:g} m")
+            self.bed[k] = under[:, 1].max() + 0.5 * l0
+        self.header = ("t",) + tuple(f"eta_{xg:.3f}" for xg in self.x)
+
+    def sample(self, t, snap):
+        x = snap["x"][self.moving, 0]
+        eta = []
+        for xg, bed in zip(self.x, self.bed):
+            tent = np.clip(1.0 - np.abs(x - xg) / self.half, 0.0, None) / self.half
+            eta.append(bed + self.cell * tent.sum() - self.level)
+        return (t, *map(float, eta))
+
+
+class Slide:
+    """The slide (sediment fluid and clasts): its front along the slope, how many particles are
+    under the still-water level, and at the first sample with any (the entry) the front velocity,
+    thickness and mass that Heller & Hager's estimate needs.
+
+    Slope coordinates for a bed rising to -x from the toe (0, 0) at angle a: position along the
+    downslope direction d = (cos a, -sin a), height above the bed n = x sin a + y cos a."""
+
+    name = "slide"
+    header = ("t", "front_x", "front_speed", "submerged")
+
+    def __init__(self, sim, cfg):
+        lay = sim.layout
+        self.l0 = sim.scene.solver.l0
+        self.level = cfg.level
+        a = math.radians(cfg.slope)
+        self.down = np.array([math.cos(a), -math.sin(a)])
+        self.normal = np.array([math.sin(a), math.cos(a)])
+        self.solid = np.isin(lay.kind, (SEDIMENT, BODY))
+        self.entry = None
+
+    def front(self, x, v):
+        """Foremost particle's x, and the mean downslope velocity of those within 3 l0 of it
+        along the slope (one leading particle is too noisy to stand for the front)."""
+        along = x @ self.down
+        lead = along >= along.max() - 3 * self.l0
+        return float(x[:, 0].max()), float((v[lead] @ self.down).mean())
+
+    def sample(self, t, snap):
+        x, v = snap["x"][self.solid], snap["v"][self.solid]
+        front_x, speed = self.front(x, v)
+        submerged = int((x[:, 1] < self.level).sum())
+        if submerged and self.entry is None:
+            self.entry = self.at_entry(t, x, snap["rho"][self.solid], speed)
+        return (t, front_x, speed, submerged)
+
+    def at_entry(self, t, x, rho, speed):
+        """Slide figures at entry: front velocity (m/s, downslope), thickness normal to the bed
+        (the highest particle's top face above the bed, m), mass and volume per unit width."""
+        height = x @ self.normal
+        return {"time_s": t, "front_velocity_m_s": speed,
+                "thickness_m": float(height.max() + 0.5 * self.l0),
+                "mass_kg_per_m": float(rho.sum() * self.l0 ** 2),
+                "volume_m2": float(len(x) * self.l0 ** 2)}
+
+
+def first_crest(t, eta):
+    """(time, height) of the first wave crest: the highest eta from the first time eta rises
+    above a fifth of its maximum to the next time it falls back below zero. A fifth keeps the
+    still-water jitter (a few mm) from counting as a wave."""
+    t, eta = np.asarray(t), np.asarray(eta)
+    peak = eta.max()
+    if not peak > 0:
+        return None, None
+    start = int(np.argmax(eta > 0.2 * peak))
+    below = np.flatnonzero(eta[start:] < 0)
+    stop = start + (int(below[0]) if below.size else len(eta) - start)
+    k = start + int(np.argmax(eta[start:stop]))
+    return float(t[k]), float(eta[k])
+
+
+def deposit(snap, solid):
+    """Extent and centroid of the solid particles (m)."""
+    x = snap["x"][solid]
+    return {"x_min_m": float(x[:, 0].min()), "x_max_m": float(x[:, 0].max()),
+            "centroid_m": [float(x[:, 0].mean()), float(x[:, 1].mean())]}
+
+
 def rebounds(t, height, noise=2e-4):
     """Apex heights of successive bounces (the drop height first) and the restitution of each
     bounce from them, e_k = sqrt(h_k / h_(k-1)). Apexes lower than ``noise`` (m) are rest."""
@@ -97,4 +205,8 @@ def recorders_for(sim):
         recs.append(BottomPressure(sim, out.bottom_pressure))
     if out.rebounds is not None:
         recs.append(BodyHeight(sim, out.rebounds))
+    if out.gauges is not None:
+        recs.append(WaveGauges(sim, out.gauges))
+    if out.slide is not None:
+        recs.append(Slide(sim, out.slide))
     return recs

@@ -27,6 +27,16 @@ class Layout:
     materials: list  # Material objects in index order
     lower: tuple  # lower-left corner of the lattice box (m)
     upper: tuple  # upper-right corner (m)
+    fill: np.ndarray = None  # (N,) index of the fill a particle belongs to (-1 if none)
+    n_bodies: int = 0
+    v: np.ndarray = None  # (N, 2) initial velocities, m/s (zero unless a packing set them)
+
+    def __post_init__(self):
+        n = len(self.kind)
+        if self.fill is None:
+            self.fill = np.full(n, -1, dtype=np.int32)
+        if self.v is None:
+            self.v = np.zeros((n, 2))
 
 
 def wall_layers(l0, re_lap):
@@ -69,7 +79,11 @@ def phase_kind(material):
     return WATER if material.phase == "water" else SEDIMENT
 
 
-def build_layout(scene):
+def build_layout(scene, packing=False):
+    """The particles of a scene at t = 0; with ``packing``, those of its packing run instead: the
+    gates stand as walls and only the fills are there (the water joins at t = 0). Gate sites
+    are kept free of fluid in both, so the two layouts hold the same fill particles in the same
+    order."""
     s = scene.solver
     l0 = s.l0
     lower, upper = tank_bounds(scene)
@@ -80,14 +94,23 @@ def build_layout(scene):
     solid = np.zeros(gx.shape, dtype=bool)
     for wall in scene.walls:
         solid |= inside(wall, gx, gy)
+    gated = np.zeros(gx.shape, dtype=bool)
+    for gate in scene.gates:
+        gated |= inside(gate, gx, gy) & ~solid
+    if packing:
+        solid |= gated
     layers = wall_layers(l0, s.re_laplacian * l0)
     depth = depth_into_solid(solid, layers)
+    blocked = solid | gated
 
+    # owner: the fluid block (fluids[k] -> k) or fill (fills[f] -> len(fluids) + f) of a site
     owner = np.full(gx.shape, -1, dtype=np.int64)
     materials = list(scene.materials.values())
     index = {m.name: k for k, m in enumerate(materials)}
+    owner_material = [index[b.material] for b in scene.fluids] + \
+                     [index[f.material] if f.material else -1 for f in scene.fills]
     for k, block in enumerate(scene.fluids):
-        mask = inside(block.region, gx, gy) & ~solid
+        mask = inside(block.region, gx, gy) & ~blocked
         if not mask.any():
             raise ConfigError(f"fluids[{k}]: contains no open lattice site at l0 = {l0:g} m "
                               f"(too small, or entirely inside a wall)")
@@ -97,33 +120,101 @@ def build_layout(scene):
             raise ConfigError(f"fluids[{k}]: overlaps fluids[{other}]")
         owner[mask] = k
 
-    body_of = place_bodies(scene, gx, gy, solid, l0)
+    body_of = place_bodies(scene, gx, gy, blocked, l0)
+    clast_material = [index[b.material] for b in scene.bodies]
+    for f, fill in enumerate(scene.fills):
+        fluid, clasts = fill_pile(fill, f"fills[{f}]", gx, gy, blocked | (owner >= 0) | (body_of >= 0), l0)
+        owner[fluid] = len(scene.fluids) + f
+        for sites, material in clasts:
+            body_of[sites] = len(clast_material)
+            clast_material.append(index[material])
     owner[body_of >= 0] = -1  # a clast displaces the fluid it is placed in
+    n_fluids = len(scene.fluids)
+    if packing:
+        owner[(owner >= 0) & (owner < n_fluids)] = -1
+    fill_of_body = np.array([-1] * len(scene.bodies) + [
+        f for f, fill in enumerate(scene.fills) for c in fill.clasts for _ in range(c.count)], dtype=np.int32)
 
     fluid_sites = owner >= 0
-    xs, ks, ms, bs = [], [], [], []
+    xs, ks, ms, bs, fs = [], [], [], [], []
     order = np.argsort(owner[fluid_sites], kind="stable")
     fx, fy = gx[fluid_sites][order], gy[fluid_sites][order]
-    fmat = np.array([index[scene.fluids[o].material] for o in owner[fluid_sites][order]], dtype=np.int64)
+    owners = owner[fluid_sites][order]
+    fmat = np.array([owner_material[o] for o in owners], dtype=np.int64)
     xs.append(np.column_stack([fx, fy]))
     ks.append(np.array([phase_kind(materials[m]) for m in fmat], dtype=np.int32))
     ms.append(fmat)
     bs.append(np.full(len(fx), -1, dtype=np.int32))
-    if scene.bodies:
+    fs.append(np.where(owners >= n_fluids, owners - n_fluids, -1).astype(np.int32))
+    if clast_material:
         sites = body_of >= 0
         order = np.argsort(body_of[sites], kind="stable")
         ids = body_of[sites][order]
         xs.append(np.column_stack([gx[sites][order], gy[sites][order]]))
         ks.append(np.full(len(ids), BODY, dtype=np.int32))
-        ms.append(np.array([index[scene.bodies[b].material] for b in ids], dtype=np.int64))
+        ms.append(np.array([clast_material[b] for b in ids], dtype=np.int64))
         bs.append(ids.astype(np.int32))
+        fs.append(fill_of_body[ids])
     for kind, mask in ((WALL, depth == 1), (DUMMY, (depth >= 2) & (depth <= layers))):
         xs.append(np.column_stack([gx[mask], gy[mask]]))
         ks.append(np.full(mask.sum(), kind, dtype=np.int32))
         ms.append(np.full(mask.sum(), -1, dtype=np.int64))
         bs.append(np.full(mask.sum(), -1, dtype=np.int32))
+        fs.append(np.full(mask.sum(), -1, dtype=np.int32))
     return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), np.concatenate(bs),
-                  materials, lower, upper)
+                  materials, lower, upper, np.concatenate(fs), len(clast_material))
+
+
+def clast_sizes(fill):
+    """(particles, material) of each clast of a fill, the kinds interleaved in proportion (a
+    two-size mixture is mixed through the pile, not layered by size)."""
+    out = []
+    for c in fill.clasts:
+        out += [((k + 0.5) / c.count, c.particles, c.material) for k in range(c.count)]
+    return [(n, m) for _, n, m in sorted(out, key=lambda e: (e[0], -e[1]))]
+
+
+def fill_pile(fill, path, gx, gy, taken, l0):
+    """Lattice masks of a fill: (fluid sites, [(clast sites, material), ...]).
+
+    The fill's free sites are ranked from the lowest up (ties from the left); a pile of
+    ``solid_particles`` takes the lowest, so its top is flat. Clast k of K is put at the first
+    rank from (k + 1/2)/K of the pile where its compact shape fits (evenly spread through a
+    mixture), or, with no fill material, at the lowest rank where it fits (a stack)."""
+    free = inside(fill.region, gx, gy) & ~taken
+    ranked = np.flatnonzero(free.ravel())
+    ranked = ranked[np.lexsort((gx.ravel()[ranked], np.round(gy.ravel()[ranked] / l0)))]
+    used = np.zeros(gx.shape, dtype=bool)
+    x0, y0 = gx[0, 0], gy[0, 0]
+    sizes = clast_sizes(fill)
+    clasts = []
+    for k, (n, material) in enumerate(sizes):
+        start = int((k + 0.5) / len(sizes) * fill.solid_particles) if fill.material else 0
+        for rank in list(range(start, len(ranked))) + list(range(start)):
+            site = ranked[rank]
+            pts = compact_cluster(n, l0, (gx.ravel()[site], gy.ravel()[site]), lattice_origin=(x0, y0))
+            ij = np.rint((pts - (x0, y0)) / l0).astype(np.int64)
+            rows, cols = ij[:, 1], ij[:, 0]
+            if (rows < 0).any() or (cols < 0).any() or (rows >= gx.shape[0]).any() or (cols >= gx.shape[1]).any():
+                continue
+            if free[rows, cols].all() and not used[rows, cols].any():
+                mask = np.zeros(gx.shape, dtype=bool)
+                mask[rows, cols] = True
+                used |= mask
+                clasts.append((mask, material))
+                break
+        else:
+            raise ConfigError(f"{path}: no room left in the region for clast {k + 1} of {len(sizes)} "
+                              f"({n} particles); enlarge the region or use fewer clasts")
+    fluid = np.zeros(gx.shape, dtype=bool)
+    need = fill.solid_particles - int(used.sum())
+    if need > 0:
+        open_sites = ranked[~used.ravel()[ranked]]
+        if len(open_sites) < need:
+            raise ConfigError(f"{path}.solid_particles: the region has room for "
+                              f"{len(open_sites) + int(used.sum())} at l0 = {l0:g} m, asked {fill.solid_particles}")
+        fluid.ravel()[open_sites[:need]] = True
+    return fluid, clasts
 
 
 def body_sites(body, l0):

@@ -51,3 +51,15 @@ def plot_rebounds(path, t, height, apex_t, apex_h, target):
     ax.plot(apex_t, model, "k--", lw=1, label=f"$h_0 e^{{2k}}$, e = {target}")
     ax.set_title(f"drop test: e = {np.mean(e[:3]):.3f} (mean of first 3 bounces)" if len(e) else "drop test")
     finish(fig, ax, path, "t (s)", "height above first touch (mm)", "upper right")
+
+
+def plot_gauges(path, t, etas, labels, title=""):
+    """Water-surface elevation against time at each gauge (one line per gauge or per scene)."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for eta, label in zip(etas, labels):
+        ax.plot(t if np.ndim(t[0]) == 0 else t[labels.index(label)], 1e3 * np.asarray(eta), "-", lw=1.2,
+                label=label)
+    ax.axhline(0.0, color="k", lw=0.6)
+    if title:
+        ax.set_title(title)
+    finish(fig, ax, path, "t (s)", r"$\eta$ (mm)", "upper right")

@@ -43,3 +43,22 @@ def front_error(t, front, a, g=9.81, t_min=0.84, z_max=3.9):
     Z_at = np.interp(T_exp[keep], T_sim, Z_sim)
     rel = (Z_at - Z_exp[keep]) / Z_exp[keep]
     return float(np.sqrt(np.mean(rel ** 2)))
+
+
+def heller_hager_wave_height(front_velocity, thickness, mass_per_width, depth, slope_deg, x,
+                             rho_w=1000.0, g=9.81):
+    """Heller & Hager (2010) estimate of the landslide wave height (m) at distance x (m) from
+    the impact, 2-D (SPEC 8): impulse product P = F S^0.5 M^0.25 cos(6 alpha/7)^0.5 with
+    F = v_s/sqrt(g h), S = s/h, M = m_s/(rho_w h^2) (m_s per unit width); maximum height
+    H_M = (5/9) P^0.8 h at x_M = (11/2) P^0.5 h, beyond it H = (3/4) (P X^(-1/3))^0.8 h with
+    X = x/h. Fitted for slopes of 30-90 degrees: outside that, a sanity bound. Returns
+    (H at x, P, H_M, x_M)."""
+    h = depth
+    F = front_velocity / math.sqrt(g * h)
+    S = thickness / h
+    M = mass_per_width / (rho_w * h * h)
+    P = F * S ** 0.5 * M ** 0.25 * math.cos(6.0 * math.radians(slope_deg) / 7.0) ** 0.5
+    H_M = 5.0 / 9.0 * P ** 0.8 * h
+    x_M = 5.5 * P ** 0.5 * h
+    H = H_M if x <= x_M else 0.75 * (P * (x / h) ** (-1.0 / 3.0)) ** 0.8 * h
+    return H, P, H_M, x_M

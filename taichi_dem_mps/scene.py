@@ -110,48 +110,86 @@ def output_times(duration, interval):
     return times
 
 
-def simulate(sim, recorders, frames, duration, interval, progress):
-    """Step to the end, sampling every recorder at each output time and rendering frames at
-    theirs (at the first step that reaches the time: steps are not shortened to land on it);
-    returns the series {name: rows}."""
+def simulate(sim, recorders, frames, duration, interval, progress, snapshots=None):
+    """Step to the end, sampling every recorder at each output time, rendering frames and
+    snapshots at theirs (at the first step that reaches the time: steps are not shortened to
+    land on it); returns the series {name: rows}."""
     snap = sim.particles.snapshot()
     series = {r.name: [r.sample(0.0, snap)] for r in recorders}
-    frame_queue = list(frames.times) if frames else []
-    sample_queue = output_times(duration, interval)
-    while sample_queue or frame_queue:
-        due = lambda queue: bool(queue) and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt  # noqa: E731
-        if due(frame_queue):
-            frames.render(sim.t, snap)
-            while due(frame_queue):
-                frame_queue.pop(0)
-        if due(sample_queue):
-            for r in recorders:
-                series[r.name].append(r.sample(sim.t, snap))
-            while due(sample_queue):
-                sample_queue.pop(0)
-        if sample_queue or frame_queue:
-            sim.advance_to(min(sample_queue[:1] + frame_queue[:1]))
+
+    def record(t, snap):
+        for r in recorders:
+            series[r.name].append(r.sample(t, snap))
+
+    queues = [(output_times(duration, interval), record)]
+    if frames:
+        queues.append((list(frames.times), frames.render))
+    if snapshots:
+        queues.append((list(snapshots.times), snapshots.write))
+    while any(q for q, _ in queues):
+        for queue, action in queues:
+            if queue and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt:
+                action(sim.t, snap)
+                while queue and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt:
+                    queue.pop(0)
+        pending = [q[0] for q, _ in queues if q]
+        if pending:
+            sim.advance_to(min(pending))
             snap = sim.particles.snapshot()
         progress.update(sim.t, sim.steps)
     return series
 
 
+def frame_size(view, width=960):
+    """(W, H) pixels for a view: 960 wide, tall enough for its aspect plus the time stamp,
+    a multiple of 16 (what video encoders want) and at least 240."""
+    (x0, x1), (y0, y1) = view
+    if (x1 - x0) / (y1 - y0) > 3:
+        width = 1280
+    height = width * (y1 - y0) / (x1 - x0) + 48
+    return width, int(max(240, min(width, 16 * math.ceil(height / 16))))
+
+
 class Frames:
     """Outputs sampled in simulated time at the frame rate: video frames and/or VTK files."""
 
-    def __init__(self, writer, vtk, times, view, l0):
+    def __init__(self, writer, vtk, times, view, l0, gauges=()):
         self.writer = writer
         self.vtk = vtk
         self.times = times
         self.view = view
         self.l0 = l0
+        self.gauges = gauges
 
     def render(self, t, snap):
         from .render import render_frame
         if self.writer is not None:
-            self.writer.append(render_frame(snap, self.view, t=t, size=(960, 480), l0=self.l0))
+            self.writer.append(render_frame(snap, self.view, t=t, size=frame_size(self.view), l0=self.l0,
+                                            gauges=self.gauges))
         if self.vtk is not None:
             self.vtk.write(t, snap)
+
+
+class Snapshots:
+    """PNG pictures of the scene at the times the scene file asks for (``output.snapshots``),
+    named ``snapshot_<t>s.png``."""
+
+    def __init__(self, folder, times, view, l0, gauges=()):
+        self.folder = folder
+        self.times = times
+        self.view = view
+        self.l0 = l0
+        self.gauges = gauges
+        self.written = []
+
+    def write(self, t, snap):
+        import imageio.v3 as iio
+        from .render import render_frame
+        frame = render_frame(snap, self.view, t=t, size=frame_size(self.view, 1600), l0=self.l0,
+                             gauges=self.gauges)
+        path = self.folder / f"snapshot_{t:.2f}s.png"
+        iio.imwrite(path, frame)
+        self.written.append((t, path.name))
 
 
 def write_series(folder, recorder, rows):
@@ -162,7 +200,48 @@ def write_series(folder, recorder, rows):
             w.writerow([f"{v:.9g}" for v in row])
 
 
-def report_series(sim, folder, series):
+def report_landslide(sim, folder, series, recorders):
+    """Gauge plot and crests, the slide at entry, the deposit, and Heller & Hager's estimate."""
+    from .diagnostics import deposit, first_crest
+    from .plots import plot_gauges
+    from .references import heller_hager_wave_height
+    out = sim.scene.output
+    report = {}
+    if "gauges" in series:
+        rec = next(r for r in recorders if r.name == "gauges")
+        data = np.array(series["gauges"])
+        t = data[:, 0]
+        plot_gauges(folder / "gauges.png", t, data[:, 1:].T, list(rec.header[1:]), sim.scene.name)
+        report["gauges"] = {}
+        for k, name in enumerate(rec.header[1:]):
+            eta = data[:, 1 + k]
+            tc, hc = first_crest(t, eta)
+            report["gauges"][name] = {"first_crest_time_s": tc, "first_crest_height_m": hc,
+                                      "max_elevation_m": float(eta.max()),
+                                      "max_elevation_time_s": float(t[int(np.argmax(eta))]),
+                                      "min_elevation_m": float(eta.min()),
+                                      "max_wave_height_m": float(eta.max() - eta.min())}
+    if "slide" in series:
+        rec = next(r for r in recorders if r.name == "slide")
+        snap = sim.particles.snapshot()
+        report["deposit"] = deposit(snap, rec.solid)
+        report["entry"] = rec.entry
+        if rec.entry is not None and "gauges" in report:
+            h = out.slide.level
+            toe_to_shore = h / math.tan(math.radians(out.slide.slope))
+            estimates = {}
+            for xg, name in zip(out.gauges.x, report["gauges"]):
+                H, P, H_M, x_M = heller_hager_wave_height(
+                    rec.entry["front_velocity_m_s"], rec.entry["thickness_m"], rec.entry["mass_kg_per_m"],
+                    h, out.slide.slope, xg + toe_to_shore)
+                estimates[name] = {"wave_height_m": H, "impulse_product": P, "max_height_m": H_M,
+                                   "max_height_distance_m": x_M,
+                                   "simulated_max_wave_height_m": report["gauges"][name]["max_wave_height_m"]}
+            report["heller_hager_2010"] = estimates
+    return report
+
+
+def report_series(sim, folder, series, recorders=()):
     """Plots and figures of merit for the series a scene records."""
     from .plots import plot_bottom_pressure, plot_front  # matplotlib: only once a run has ended
     from .references import front_error
@@ -199,7 +278,28 @@ def report_series(sim, folder, series):
                 w.writerow((k, f"{tk:.6g}", f"{hk:.6g}", f"{e[k - 1]:.4f}" if k else ""))
         plot_rebounds(folder / "rebounds.png", t, h, apex_t, apex_h, RESTITUTION_TARGET)
         report["restitution_per_bounce"] = [round(float(v), 4) for v in e]
+    report.update(report_landslide(sim, folder, series, recorders))
     return report
+
+
+CACHE_DIR = REPO_RENDERS / ".cache"
+
+
+def start_from_packing(scene, args):
+    """For a scene with gates or fills: its settled pile (computed, or reused from the cache)."""
+    if not (scene.gates or scene.fills):
+        return None
+    from .packing import packed_layout
+
+    def report(t, speed):
+        if not args.quiet and sys.stderr.isatty():
+            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, fastest solid particle {speed:7.4f} m/s ")
+            sys.stderr.flush()
+
+    result = packed_layout(scene, CACHE_DIR, arch=args.arch, threads=args.threads, progress=report)
+    if not args.quiet and sys.stderr.isatty():
+        sys.stderr.write("\n")
+    return result
 
 
 def run(args):
@@ -216,25 +316,32 @@ def run(args):
     work = Path(tempfile.mkdtemp(prefix=f".{scene.name}-", dir=target.parent))
     try:
         t0 = time.perf_counter()
-        sim = Simulation(scene, arch=args.arch, threads=args.threads)
+        packing = start_from_packing(scene, args)
+        sim = Simulation(scene, arch=args.arch, threads=args.threads,
+                         layout=packing.layout if packing else None)
         build_s = time.perf_counter() - t0
         recorders = recorders_for(sim)
         progress = Progress(scene.duration, not args.quiet)
         t1 = time.perf_counter()
         view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
+        gauges = scene.output.gauges.x if scene.output.gauges else ()
         vtk = None
         if args.vtk:
             from .vtk import VTKSeries
             (work / "vtk").mkdir()
             vtk = VTKSeries(work / "vtk", scene.name)
         times = list(frame_times(scene.duration, args.fps))
+        shots = [t for t in scene.output.snapshots if t <= scene.duration + 1e-9]
+        snapshots = Snapshots(work, shots, view, scene.solver.l0, gauges)
         if args.no_video:
             frames = Frames(None, vtk, times, view, scene.solver.l0) if vtk else None
-            series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
+            series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress,
+                              snapshots)
         else:
             with VideoWriter(work, scene.name, fps=args.fps) as writer:
-                frames = Frames(writer, vtk, times, view, scene.solver.l0)
-                series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
+                frames = Frames(writer, vtk, times, view, scene.solver.l0, gauges)
+                series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress,
+                                  snapshots)
         if vtk is not None:
             vtk.close()
         wall = time.perf_counter() - t1
@@ -258,7 +365,16 @@ def run(args):
             "threads": args.threads,
             "stage_profile": sim.profile.as_dict(),
         }
-        summary.update(report_series(sim, work, series))
+        if packing:
+            summary["packing"] = {"cache_key": packing.key, "reused": packing.reused,
+                                  "settle_time_s": packing.time, "steps": packing.steps,
+                                  "rms_solid_speed_m_s": packing.rms_speed}
+        if snapshots.written:
+            summary["snapshots"] = [{"t_s": t, "file": name} for t, name in snapshots.written]
+        summary.update(report_series(sim, work, series, recorders))
+        entry = summary.get("entry")
+        for shot in summary.get("snapshots", []):
+            shot["t_after_entry_s"] = shot["t_s"] - entry["time_s"] if entry else None
         (work / "summary.json").write_text(json.dumps(summary, indent=2))
         if target.exists():
             shutil.rmtree(target)

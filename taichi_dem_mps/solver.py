@@ -52,16 +52,18 @@ class StageProfile:
 
 
 class Simulation:
-    def __init__(self, scene, arch="cpu", threads=None):
+    def __init__(self, scene, arch="cpu", threads=None, layout=None):
+        """``layout``: the particles to start from (default: the scene's own, built on its
+        lattice; a packed layout from packing.py for scenes with gates)."""
         self.scene = scene
         s = scene.solver
         self.real = runtime.init(arch, s.precision, threads)
-        self.layout = build_layout(scene)
+        self.layout = build_layout(scene) if layout is None else layout
         lay = self.layout
         n = len(lay.kind)
         rho, mu = self.material_fields(lay)
         self.particles = Particles(n, self.real)
-        self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu, lay.body)
+        self.particles.load(lay.x, lay.v, lay.kind, rho, mu, lay.body)
         self.constants = MPSConstants.for_spacing(s.l0, s.re_number_density, s.re_laplacian)
         # The grid spans the tank and room above it for splashes; anything beyond is clamped.
         height = lay.upper[1] - lay.lower[1]
@@ -94,11 +96,12 @@ class Simulation:
         scene = self.scene
         d = scene.dem
         has_sediment = bool((self.layout.kind == SEDIMENT).any())
-        if not scene.bodies and not (d.sediment_contacts and has_sediment):
+        n_bodies = self.layout.n_bodies
+        if not n_bodies and not (d.sediment_contacts and has_sediment):
             return None, None
         bodies = None
-        if scene.bodies:
-            bodies = RigidBodies(self.particles, len(scene.bodies), scene.solver.l0, self.real)
+        if n_bodies:
+            bodies = RigidBodies(self.particles, n_bodies, scene.solver.l0, self.real)
             bodies.init_from_particles()
         try:
             dem = DEMContacts(self.particles, bodies, self.cells, scene.solver.l0, k_n=d.k_n, k_s=d.k_s,

@@ -1,0 +1,147 @@
+"""The paper's comparison of its four landslides: ``python -m taichi_dem_mps.compare``.
+
+Runs (or reuses, from ``renders/NAME/``) the four landslide scenes and draws into
+``renders/compare/``: ``fig4_snapshots.png`` (the paper's fig. 4: a grid of snapshots, scene by
+time), ``fig5_gauges.png`` (its fig. 5: the four gauge series on one axis) and ``compare.json``
+(first crest, maximum wave height, deposit and Heller & Hager's estimate of each scene).
+A scene is reused when its folder holds a finished run of at least the asked duration; pass
+``--rerun`` to run it again.
+"""
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+from .failures import SimulationFailure
+from .scene import REPO_RENDERS
+
+SCENES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.compare", description=__doc__.split("\n")[0])
+    ap.add_argument("--renders", type=Path, default=REPO_RENDERS, help="folder of the scene runs (default renders/)")
+    ap.add_argument("--duration", type=float, help="simulated time of a fresh run (s; default the scenes' 5 s)")
+    ap.add_argument("--rerun", action="store_true", help="run every scene again")
+    ap.add_argument("--threads", type=int, help="CPU threads for fresh runs")
+    return ap.parse_args(argv)
+
+
+def finished_run(folder, duration):
+    path = folder / "summary.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    if duration is not None and summary["simulated_time_s"] < duration - 1e-9:
+        return None
+    return summary
+
+
+def run_or_reuse(name, args):
+    from .scene import main as run_scene
+    folder = args.renders / name
+    summary = None if args.rerun else finished_run(folder, args.duration)
+    if summary is not None:
+        print(f"{name}: reusing {folder}")
+        return summary
+    argv = [name, "--out", str(folder), "--force", "--no-video"]
+    if args.duration is not None:
+        argv += ["--duration", str(args.duration)]
+    if args.threads is not None:
+        argv += ["--threads", str(args.threads)]
+    if run_scene(argv) != 0:
+        raise SimulationFailure(f"{name}: the run failed (its message is above)")
+    return json.loads((folder / "summary.json").read_text())
+
+
+def read_gauges(folder):
+    with open(folder / "gauges.csv") as fh:
+        rows = list(csv.reader(fh))
+    data = np.array(rows[1:], dtype=np.float64)
+    return rows[0], data
+
+
+def draw_fig4(path, folders, summaries):
+    import imageio.v3 as iio
+    from .plots import plt
+    shots = [s.get("snapshots", []) for s in summaries]
+    n_cols = max(len(s) for s in shots)
+    fig, axes = plt.subplots(len(folders), n_cols, figsize=(5.2 * n_cols, 1.5 * len(folders) + 0.4),
+                             squeeze=False)
+    for row, (folder, summary, scene_shots) in enumerate(zip(folders, summaries, shots)):
+        for col in range(n_cols):
+            ax = axes[row][col]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if col >= len(scene_shots):
+                ax.axis("off")
+                continue
+            shot = scene_shots[col]
+            ax.imshow(iio.imread(folder / shot["file"]))
+            after = shot.get("t_after_entry_s")
+            title = f"t = {shot['t_s']:.2f} s" + (f" ({after:+.2f} s from entry)" if after is not None else "")
+            if row == 0 or after is not None:
+                ax.set_title(title, fontsize=8)
+            if col == 0:
+                ax.set_ylabel(summary["scene"].replace("_", "\n"), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def draw_fig5(path, folders, names):
+    from .plots import plot_gauges
+    ts, etas = [], []
+    for folder in folders:
+        header, data = read_gauges(folder)
+        ts.append(data[:, 0])
+        etas.append(data[:, 1])
+    plot_gauges(path, ts, etas, list(names), f"wave gauge {header[1]} (the paper's fig. 5)")
+
+
+def comparison(summaries):
+    out = {}
+    for s in summaries:
+        gauge = next(iter(s.get("gauges", {}).values()), {})
+        out[s["scene"]] = {
+            "first_crest_height_m": gauge.get("first_crest_height_m"),
+            "first_crest_time_s": gauge.get("first_crest_time_s"),
+            "max_wave_height_m": gauge.get("max_wave_height_m"),
+            "entry": s.get("entry"),
+            "deposit": s.get("deposit"),
+            "heller_hager_2010": next(iter(s.get("heller_hager_2010", {}).values()), None),
+            "wall_time_s": s["wall_time_s"],
+            "steps": s["steps"],
+        }
+    return out
+
+
+def main(argv=None):
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        summaries = [run_or_reuse(name, args) for name in SCENES]
+    except (ConfigError, SimulationFailure) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3 if isinstance(err, SimulationFailure) else 2
+    folders = [args.renders / name for name in SCENES]
+    target = args.renders / "compare"
+    target.mkdir(parents=True, exist_ok=True)
+    draw_fig4(target / "fig4_snapshots.png", folders, summaries)
+    draw_fig5(target / "fig5_gauges.png", folders, SCENES)
+    table = comparison(summaries)
+    (target / "compare.json").write_text(json.dumps(table, indent=2))
+    for name, row in table.items():
+        crest = row["first_crest_height_m"]
+        print(f"{name:32s} first crest {1e3 * crest if crest else float('nan'):6.1f} mm   "
+              f"deposit centroid x {row['deposit']['centroid_m'][0] if row['deposit'] else float('nan'):6.3f} m")
+    print(f"-> {target}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

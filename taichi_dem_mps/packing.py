@@ -1,0 +1,94 @@
+"""The packing pre-computation (SPEC 7): a scene's fills settle behind its gates before t = 0.
+
+The packing run holds only the fills (the water joins at t = 0) with the gates standing as walls,
+and stops once the RMS speed of its particles is below ``packing.rest_speed`` (after at least
+``packing.min_time``), or at ``packing.max_time``. The RMS, not the fastest particle: MPS
+particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses. Its final positions and velocities replace the
+fill particles of the scene's own layout: every run starts from that settled pile with the gates
+gone. The result is cached in a file keyed on everything that shapes it (the walls, gates, fills,
+materials, solver and DEM settings, gravity, the packing settings and this package's version), so a
+second run reuses it and a changed scene recomputes it.
+"""
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .geometry import build_layout
+
+
+@dataclass
+class PackingResult:
+    layout: object  # the scene's layout with the fill particles settled
+    key: str
+    reused: bool
+    time: float  # simulated seconds the pile took to settle
+    steps: int
+    rms_speed: float  # RMS speed of the fill particles at the end (m/s)
+
+
+def packing_key(scene):
+    """Digest of everything the settled pile depends on (not the water, outputs or duration)."""
+    parts = {name: asdict(scene)[name] for name in ("walls", "gates", "fills", "materials", "solver",
+                                                    "dem", "gravity", "packing")}
+    text = json.dumps(parts, sort_keys=True, default=str) + __version__
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def settle(scene, arch="cpu", threads=None, progress=None):
+    """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the fill
+    particles in layout order."""
+    from .solver import Simulation
+    sim = Simulation(scene, arch=arch, threads=threads, layout=build_layout(scene, packing=True))
+    fill = sim.layout.fill >= 0
+    p = scene.packing
+    speed = np.inf
+    while sim.t < p.max_time:
+        sim.step()
+        if sim.steps % 20 == 0 or sim.t >= p.max_time:
+            v = sim.particles.v.to_numpy()[fill]
+            speed = float(np.sqrt((v ** 2).sum(axis=1).mean()))
+            if progress is not None:
+                progress(sim.t, speed)
+            if sim.t >= p.min_time and speed < p.rest_speed:
+                break
+    snap = sim.particles.snapshot()
+    return snap["x"][fill], snap["v"][fill], sim.t, sim.steps, speed
+
+
+def packed_layout(scene, cache_dir, arch="cpu", threads=None, progress=None):
+    """The scene's layout started from its settled pile, computed or read from ``cache_dir``."""
+    layout = build_layout(scene)
+    fill = layout.fill >= 0
+    key = packing_key(scene)
+    path = Path(cache_dir) / f"{scene.name}-{key}.npz"
+    reused = path.is_file()
+    if reused:
+        with np.load(path) as data:
+            x, v = data["x"], data["v"]
+            t, steps, speed = float(data["time"]), int(data["steps"]), float(data["rms_speed"])
+        reused = x.shape == (int(fill.sum()), 2)
+    if not reused:
+        x, v, t, steps, speed = settle(scene, arch, threads, progress)
+        save_atomically(path, x=x, v=v, time=t, steps=steps, rms_speed=speed)
+    layout.x[fill] = x
+    layout.v[fill] = v
+    return PackingResult(layout, key, reused, t, steps, speed)
+
+
+def save_atomically(path, **arrays):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=".npz", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

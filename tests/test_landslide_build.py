@@ -1,0 +1,146 @@
+"""Building the landslide scenes: the tank's particle counts, the piles of clasts and sediment
+fluid, the gauges' method, the first-crest rule, and the packing cache (reused, and recomputed
+when the scene changes)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
+from taichi_dem_mps.diagnostics import WaveGauges, first_crest
+from taichi_dem_mps.geometry import build_layout
+from taichi_dem_mps.packing import packed_layout, packing_key
+from taichi_dem_mps.particles import BODY, DUMMY, SEDIMENT, WALL, WATER
+from taichi_dem_mps.references import heller_hager_wave_height
+
+LANDSLIDES = ("sediment_fluid", "cobbles", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel")
+
+
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_landslide_scenes_hold_the_papers_counts(name):
+    """The paper: about 3108 water, 300 solid and 2092 wall particles at l0 = 0.01 m."""
+    scene = load_scene(name)
+    lay = build_layout(scene)
+    count = {k: int((lay.kind == k).sum()) for k in (WATER, SEDIMENT, BODY, WALL, DUMMY)}
+    assert count[SEDIMENT] + count[BODY] == 300
+    assert abs(count[WATER] - 3108) / 3108 < 0.02
+    assert abs(count[WALL] + count[DUMMY] - 2092) / 2092 < 0.15
+    # every clast is whole and of its declared size
+    sizes = sorted(np.bincount(lay.body[lay.body >= 0]).tolist())
+    expected = sorted(c.particles for f in scene.fills for c in f.clasts for _ in range(c.count))
+    assert sizes == expected
+    # the pile sits upslope of the gate, above the slope and clear of the water
+    pile = lay.x[lay.fill >= 0]
+    assert (pile[:, 0] < -0.698).all()
+    assert (pile[:, 1] > -pile[:, 0] * math.tan(math.radians(20.0)) - 1e-9).all()
+    assert pile[:, 1].min() > 0.1
+
+
+def test_packing_layout_has_the_gate_and_no_water():
+    scene = load_scene("sediment_fluid")
+    run, pack = build_layout(scene), build_layout(scene, packing=True)
+    assert not (pack.kind == WATER).any()
+    np.testing.assert_array_equal(run.x[run.fill >= 0], pack.x[pack.fill >= 0])
+    gate = (pack.kind == WALL) & (pack.x[:, 0] > -0.698) & (pack.x[:, 0] < -0.618) & (pack.x[:, 1] > 0.3)
+    assert gate.any()
+    assert not ((run.kind == WALL) & (run.x[:, 0] > -0.698) & (run.x[:, 0] < -0.618) & (run.x[:, 1] > 0.3)).any()
+
+
+def test_mixture_spreads_clasts_through_the_pile():
+    """Clasts of a mixture are spread from the bottom to the top of the pile, not stacked."""
+    lay = build_layout(load_scene("sediment_fluid_cobbles"))
+    pile = lay.x[lay.fill >= 0, 1]
+    centres = np.array([lay.x[lay.body == b, 1].mean() for b in range(lay.n_bodies)])
+    assert centres.min() < np.percentile(pile, 30) and centres.max() > np.percentile(pile, 70)
+
+
+def tank_dict(fill, **packing):
+    """A 0.4 m box with a gate at x = 0.1 holding a pile to its left; no water."""
+    return {
+        "name": "gate_box", "duration": 0.05,
+        "solver": {"l0": 0.01, "dt": 1e-3},
+        "materials": {"sediment": {"density": 2650.0, "viscosity": 1e-3, "phase": "sediment"}},
+        "walls": [{"polygon": [[-0.1, -0.1], [0.5, -0.1], [0.5, 0.3], [0.4, 0.3], [0.4, 0.0],
+                               [0.0, 0.0], [0.0, 0.3], [-0.1, 0.3]]}],
+        "gates": [{"box": [[0.1, 0.0], [0.15, 0.3]]}],
+        "fills": [fill],
+        "packing": {"max_time": 0.03, "min_time": 0.0, **packing},
+    }
+
+
+def tank(fill, **packing):
+    return scene_from_dict(tank_dict(fill, **packing))
+
+
+def test_packing_cache_is_reused_and_invalidated(tmp_path):
+    fill = {"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"}
+    first = packed_layout(tank(fill), tmp_path)
+    assert not first.reused and first.steps > 0
+    again = packed_layout(tank(fill), tmp_path)
+    assert again.reused and again.key == first.key
+    np.testing.assert_array_equal(again.layout.x, first.layout.x)
+    # the pile moved while settling, and the run starts from where it settled
+    assert not np.array_equal(first.layout.x, build_layout(tank(fill)).x)
+    changed = packed_layout(tank({**fill, "solid_particles": 50}), tmp_path)
+    assert not changed.reused and changed.key != first.key
+    assert packing_key(tank(fill, rest_speed=0.01)) != first.key
+    # the water, duration and outputs do not shape the pile
+    assert packing_key(scene_from_dict({**tank_dict(fill), "duration": 9.0})) == first.key
+
+
+@pytest.mark.parametrize("fill, needle", [
+    ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 500, "material": "sediment"}, "has room for"),
+    ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 20,
+      "clasts": [{"particles": 12, "count": 2, "material": "sediment"}]}, "clasts hold 24"),
+    ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 120,
+      "clasts": [{"particles": 12, "count": 10}]}, "clasts[0].material"),
+    ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment",
+      "clasts": [{"particles": 1, "count": 3}]}, "at least 2 particles"),
+    ({"box": [[0.0, 0.0], [0.1, 0.2]], "material": "sediment"}, "solid_particles: missing"),
+])
+def test_bad_fills_are_refused(fill, needle):
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        build_layout(tank(fill))
+
+
+class _Sim:
+    def __init__(self, layout, l0):
+        self.layout = layout
+        self.scene = type("S", (), {"solver": type("C", (), {"l0": l0})()})()
+
+
+def test_gauge_reads_the_still_level_on_the_lattice_and_ignores_a_splash():
+    scene = load_scene("sediment_fluid")
+    lay = build_layout(scene)
+    gauge = WaveGauges(_Sim(lay, 0.01), scene.output.gauges)
+    snap = {"x": lay.x.copy(), "kind": lay.kind}
+    assert gauge.header == ("t", "eta_1.000")
+    assert gauge.sample(0.0, snap)[1] == pytest.approx(0.0, abs=1e-12)
+    # one water particle flung 0.3 m up over the gauge moves eta by one cell's share only
+    i = np.flatnonzero((lay.kind == WATER) & (np.abs(lay.x[:, 0] - 0.6) < 0.006))[0]
+    snap["x"][i] = (1.0, 0.4)
+    assert gauge.sample(0.0, snap)[1] == pytest.approx(0.01 ** 2 / 0.02, rel=1e-9)
+    # and a uniform rise of the water by 3 mm reads 3 mm
+    snap["x"] = lay.x.copy()
+    snap["x"][lay.kind == WATER, 1] *= 1.03
+    assert gauge.sample(0.0, snap)[1] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_first_crest_is_the_first_wave_not_the_highest():
+    t = np.linspace(0.0, 4.0, 401)
+    eta = 0.002 * np.sin(37 * t)  # still-water jitter
+    eta += 0.02 * np.exp(-((t - 1.0) / 0.15) ** 2) + 0.03 * np.exp(-((t - 3.0) / 0.15) ** 2)
+    eta -= 0.012 * np.exp(-((t - 1.5) / 0.15) ** 2)
+    tc, hc = first_crest(t, eta)
+    first = (t > 0.7) & (t < 1.3)
+    assert tc == t[first][np.argmax(eta[first])] and hc == eta[first].max()
+
+
+def test_heller_hager_matches_a_hand_calculation():
+    # v = 1.5 m/s, s = 0.05 m, m = 0.795 kg/m (300 particles), h = 0.1 m, 20 deg, x = 1.275 m
+    H, P, H_M, x_M = heller_hager_wave_height(1.5, 0.05, 0.795, 0.1, 20.0, 1.275)
+    F, S, M = 1.5 / math.sqrt(9.81 * 0.1), 0.5, 0.795 / (1000 * 0.01)
+    assert P == pytest.approx(F * S ** 0.5 * M ** 0.25 * math.cos(math.radians(120 / 7)) ** 0.5)
+    assert H_M == pytest.approx(5 / 9 * P ** 0.8 * 0.1)
+    assert x_M < 1.275 and H == pytest.approx(0.75 * (P * 12.75 ** (-1 / 3)) ** 0.8 * 0.1)
