@@ -54,6 +54,10 @@ class SolverConfig:
     # Blow-up watch: a moving particle faster than this stops the run with a report. 50 m/s is
     # ~10x the fastest flow in the shipped scenes (dam-break front ~4.4 m/s, a 1 m fall 4.4 m/s).
     max_speed: float = 50.0  # list capacity; 2.1/3.1 l0 radii hold ~12/29 on a lattice
+    # Pressure gradient of the correction step (mps.py): "minimum" (Koshizuka & Oka 1996) or
+    # "constraint" (the number-density constraint force, Suzuki et al. 2007; keeps still water
+    # at rest, see scenes/still_water.toml). The dam break was measured with "minimum".
+    pressure_gradient: str = "minimum"
 
 
 @dataclass(frozen=True)
@@ -251,6 +255,7 @@ def _solver(table, path="solver"):
         "collision_restitution": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
         "max_neighbours": lambda v, p: _number(v, p, integer=True, minimum=8, maximum=512),
         "max_speed": lambda v, p: _number(v, p, positive=True),
+        "pressure_gradient": lambda v, p: _string(v, p, ("minimum", "constraint")),
     }
     cfg = _dataclass_table(SolverConfig, table, path, checks)
     if cfg.re_laplacian < cfg.re_number_density:

@@ -29,6 +29,18 @@ def lattice_constants(re, l0):
     return n0, wr2 / n0
 
 
+def lattice_derivative_moment(re, l0):
+    """sum_j F(r_j) x_j^2 over a square lattice of spacing l0 within re, F = -w'(r)/r = re/r^3."""
+    reach = int(math.ceil(re / l0)) + 1
+    total = 0.0
+    for a in range(-reach, reach + 1):
+        for b in range(-reach, reach + 1):
+            r = l0 * math.hypot(a, b)
+            if 0 < r < re:
+                total += re / r ** 3 * (a * l0) ** 2
+    return total
+
+
 @dataclass(frozen=True)
 class MPSConstants:
     l0: float
@@ -37,6 +49,10 @@ class MPSConstants:
     n0: float
     n0_lap: float
     lam: float
+    # Lattice sum of F(r) x^2 with F = -w'(r)/r = re/r^3 over radius re_n: normalises the
+    # constraint-force pressure gradient (MPSStages.correct_by_pressure_gradient) so a linear
+    # pressure field on a full lattice gives its exact gradient.
+    sum_fx2: float
 
     @classmethod
     def for_spacing(cls, l0, re_n_factor, re_lap_factor):
@@ -44,7 +60,7 @@ class MPSConstants:
         re_lap = re_lap_factor * l0
         n0, _ = lattice_constants(re_n, l0)
         n0_lap, lam = lattice_constants(re_lap, l0)
-        return cls(l0, re_n, re_lap, n0, n0_lap, lam)
+        return cls(l0, re_n, re_lap, n0, n0_lap, lam, lattice_derivative_moment(re_n, l0))
 
 
 @ti.func
@@ -77,7 +93,9 @@ def pair_viscosity(kind_j, mu_i, mu_j):
 class MPSStages:
     """The MPS stages of one step (SPEC 5, steps 1, 3 and 5) on a particle store."""
 
-    def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution):
+    def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution,
+                 gradient="minimum"):
+        self.gradient = gradient
         self.pt = particles
         self.cells = cells
         self.c = constants
@@ -178,16 +196,30 @@ class MPSStages:
 
     @ti.kernel
     def correct_by_pressure_gradient(self, dt: ti.template()):
-        """u' = -(dt/rho_i) <grad p>_i with the minimum-pressure form; u += u', r += dt u'
-        (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum. Also leaves
-        the largest speed in u_max for the next step's time-step choice, and counts particles
-        whose speed or position is not finite (NaN fails every comparison)."""
+        """u' = -(dt/rho_i) <grad p>_i; u += u', r += dt u' (SPEC 5.5). Two forms of the gradient
+        (solver.pressure_gradient):
+
+        - "minimum" (Koshizuka & Oka 1996): (d/n0) sum_j (p_j - p^_i) r_ij w_ij / r^2, p^_i the
+          minimum over i and its neighbours; dummy particles carry no pressure and are left out.
+        - "constraint": the force a Lagrange multiplier p_k of each constraint n_k = n0 exerts,
+          -sum_k p_k dn_k/dx_i (the Hamiltonian MPS of Suzuki, Koshizuka & Oka 2007):
+          <grad p>_i = sum_j (p_i + p_j) F_ij r_ij / sum(F x^2)_lattice, F = -w'(r)/r = re/r^3.
+          Being the transpose of the number density's Jacobian it moves particles only across
+          the constraint surface, so the correction cannot feed particle-scale disorder: on
+          still water the total energy only decreases (measured), where the minimum form pumped
+          ~6 J/m into it in 1 s. Every neighbour within re_n enters, dummies with their
+          extrapolated pressure (extrapolate_dummy_pressure), and p_i + p_j >= 0 keeps every
+          pair repulsive.
+
+        Also leaves the largest speed in u_max for the next step's time-step choice, and counts
+        particles whose speed or position is not finite (NaN fails every comparison)."""
         coef = DIM / self.c.n0
+        coef_c = 1.0 / self.c.sum_fx2
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
             if is_moving(self.pt.kind[i]):
-                # sum_j (p_j - p^) e_j = sum_j p_j e_j - p^ sum_j e_j with e_j = r_ij w / r^2:
-                # one pass finds p^ (the minimum) and both sums.
+                # sum_j (p_j -/+ p_i) e_j = sum_j p_j e_j -/+ p_i sum_j e_j: one pass finds both
+                # sums (and p^, the minimum, for Koshizuka's form).
                 xi = self.pt.x[i]
                 p_min = self.pt.p[i]
                 weighted_p = ti.Vector.zero(self.pt.real, DIM)
@@ -196,12 +228,21 @@ class MPSStages:
                     j = self.cells.nbr[i, k]
                     d = self.pt.x[j] - xi
                     r2 = d.dot(d)
-                    if r2 < self.c.re_n * self.c.re_n and self.pt.kind[j] <= WALL:
-                        e = d * (weight(ti.sqrt(r2), self.c.re_n) / r2)
-                        p_min = ti.min(p_min, self.pt.p[j])
-                        weighted_p += self.pt.p[j] * e
-                        weighted += e
-                grad = coef * (weighted_p - p_min * weighted)
+                    if ti.static(self.gradient == "constraint"):
+                        if r2 < self.c.re_n * self.c.re_n:
+                            e = d * (self.c.re_n / (r2 * ti.sqrt(r2)))
+                            weighted_p += self.pt.p[j] * e
+                            weighted += e
+                    else:
+                        if r2 < self.c.re_n * self.c.re_n and self.pt.kind[j] <= WALL:
+                            e = d * (weight(ti.sqrt(r2), self.c.re_n) / r2)
+                            p_min = ti.min(p_min, self.pt.p[j])
+                            weighted_p += self.pt.p[j] * e
+                            weighted += e
+                if ti.static(self.gradient == "constraint"):
+                    grad = coef_c * (weighted_p + self.pt.p[i] * weighted)
+                else:
+                    grad = coef * (weighted_p - p_min * weighted)
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
         self.non_finite[None] = 0
@@ -213,3 +254,32 @@ class MPSStages:
                 ti.atomic_max(self.u_max[None], speed)
                 if not (speed < 1e30 and ti.abs(self.pt.x[i][0]) < 1e30 and ti.abs(self.pt.x[i][1]) < 1e30):
                     self.non_finite[None] += 1
+
+    @ti.kernel
+    def extrapolate_dummy_pressure(self, rho_ref: ti.f64):
+        """Pressure of the dummy particles for the "constraint" gradient, which (unlike
+        Koshizuka's) needs every neighbour's pressure: the w-weighted mean over the wall
+        particles within re_n of p_w + rho_ref g.(x_d - x_w), the hydrostatic extrapolation of
+        Adami, Hu & Adams (2012) for a fixed wall. Left at p = 0, the dummies pulled the water
+        towards the walls and the bottom pressure read 19 % high (re_n = 3.1 l0, measured).
+        Dummies have no neighbour list, so each wall particle scatters to those in its own."""
+        for i in self.pt.x:
+            if self.pt.kind[i] == DUMMY:
+                self.pt.dv[i] = ti.Vector.zero(self.pt.real, DIM)
+        for i in self.pt.x:
+            if self.pt.kind[i] == WALL:
+                xi = self.pt.x[i]
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    if self.pt.kind[j] == DUMMY:
+                        r = (self.pt.x[j] - xi).norm()
+                        w = weight(r, self.c.re_n)
+                        val = self.pt.p[i] + rho_ref * self.gravity.dot(self.pt.x[j] - xi)
+                        ti.atomic_add(self.pt.dv[j], ti.Vector([w * val, w]))
+        for i in self.pt.x:
+            if self.pt.kind[i] == DUMMY:
+                acc = self.pt.dv[i]
+                p = 0.0
+                if acc[1] > 0:
+                    p = ti.max(acc[0] / acc[1], 0.0)
+                self.pt.p[i] = p

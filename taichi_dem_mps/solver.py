@@ -69,7 +69,8 @@ class Simulation:
                               self.constants.re_lap, s.max_neighbours,
                               close_radius=s.collision_distance * s.l0)
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
-                             s.collision_distance * s.l0, s.collision_restitution)
+                             s.collision_distance * s.l0, s.collision_restitution,
+                             gradient=s.pressure_gradient)
         self.pressure = PressureSolver(self.particles, self.cells, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
@@ -179,6 +180,8 @@ class Simulation:
             run("collision", self.mps.collide, self.dt)
         run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
         self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
+        if self.scene.solver.pressure_gradient == "constraint":
+            run("dummy_pressure", self.mps.extrapolate_dummy_pressure, self.reference_density(self.layout))
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
         if self.bodies is not None:
             run("rigid_projection", self.bodies.project)
