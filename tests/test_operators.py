@@ -2,6 +2,7 @@
 correction step, the Laplacian of the viscosity step and of the pressure Poisson matrix."""
 
 import numpy as np
+import pytest
 
 from taichi_dem_mps.config import scene_from_dict
 from taichi_dem_mps.particles import WATER
@@ -27,8 +28,9 @@ def interior(sim, margin=5):
                           & (x[:, 1] < 0.3 - margin * l0))
 
 
-def test_gradient_of_linear_field(precision):
-    sim = build(precision)
+@pytest.mark.parametrize("form", ["minimum", "constraint"])
+def test_gradient_of_linear_field(precision, form):
+    sim = build(precision, pressure_gradient=form)
     x = sim.layout.x
     a = np.array([300.0, -1200.0])  # Pa/m
     p = 2000.0 + x @ a
