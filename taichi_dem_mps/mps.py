@@ -31,7 +31,7 @@ def lattice_constants(re, l0):
 
 def lattice_derivative_moment(re, l0):
     """sum_j F(r_j) x_j^2 over a square lattice of spacing l0 within re, F = -w'(r)/r = re/r^3."""
-    reach = int(math.ceil(re / l0)) + 1
+    reach = math.ceil(re / l0) + 1
     total = 0.0
     for a in range(-reach, reach + 1):
         for b in range(-reach, reach + 1):
