@@ -54,7 +54,9 @@ def cobble_box_scene(substeps):
                                                                0.16 + 0.06 * (k // 5)]} for k in range(25)]
     return scene_from_dict({
         "name": "cobble_box", "duration": 1.0,
-        "solver": {"l0": 0.01, "dt": 1e-3},
+        # the landslide scenes' solver settings (scenes/common/landslide_tank.toml)
+        "solver": {"l0": 0.01, "dt": 1e-3, "pressure_gradient": "constraint", "re_number_density": 3.1,
+                   "relaxation": 0.1},
         "materials": {"water": {"density": 1000.0, "viscosity": 1e-6},
                       "sediment": {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}},
         "walls": [{"polygon": [[-0.1, -0.1], [0.7, -0.1], [0.7, 0.6], [0.6, 0.6], [0.6, 0.0],

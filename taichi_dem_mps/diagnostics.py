@@ -119,15 +119,16 @@ class WaveGauges:
 
 
 class Slide:
-    """The slide (sediment fluid and clasts): its front along the slope, how many particles are
-    under the still-water level, and at the first sample with any (the entry) the front velocity,
-    thickness and mass that Heller & Hager's estimate needs.
+    """The slide (sediment fluid and clasts): its foremost x, the mean downslope velocity of its
+    front, how many particles are under the still-water level, and at the first sample with any
+    (the entry) the front velocity, thickness and mass that Heller & Hager's estimate needs.
 
     Slope coordinates for a bed rising to -x from the toe (0, 0) at angle a: position along the
     downslope direction d = (cos a, -sin a), height above the bed n = x sin a + y cos a."""
 
     name = "slide"
     header = ("t", "front_x", "front_speed", "submerged")
+    FRONT = 0.1  # m along the slope: the slide's front, over which velocity and thickness are taken
 
     def __init__(self, sim, cfg):
         lay = sim.layout
@@ -139,27 +140,28 @@ class Slide:
         self.solid = np.isin(lay.kind, (SEDIMENT, BODY))
         self.entry = None
 
-    def front(self, x, v):
-        """Foremost particle's x, and the mean downslope velocity of those within 3 l0 of it
-        along the slope (one leading particle is too noisy to stand for the front)."""
+    def front_window(self, x):
         along = x @ self.down
-        lead = along >= along.max() - 3 * self.l0
-        return float(x[:, 0].max()), float((v[lead] @ self.down).mean())
+        return along >= along.max() - self.FRONT
 
     def sample(self, t, snap):
         x, v = snap["x"][self.solid], snap["v"][self.solid]
-        front_x, speed = self.front(x, v)
+        front = self.front_window(x)
+        speed = float((v[front] @ self.down).mean())
         submerged = int((x[:, 1] < self.level).sum())
         if submerged and self.entry is None:
-            self.entry = self.at_entry(t, x, snap["rho"][self.solid], speed)
-        return (t, front_x, speed, submerged)
+            self.entry = self.at_entry(t, x, front, snap["rho"][self.solid], speed)
+        return (t, float(x[:, 0].max()), speed, submerged)
 
-    def at_entry(self, t, x, rho, speed):
-        """Slide figures at entry: front velocity (m/s, downslope), thickness normal to the bed
-        (the highest particle's top face above the bed, m), mass and volume per unit width."""
-        height = x @ self.normal
+    def at_entry(self, t, x, front, rho, speed):
+        """Slide figures at entry, over its front (the particles within FRONT of the foremost,
+        along the slope): mean downslope velocity (m/s); thickness normal to the bed, twice the
+        mean height of their centres above it (exact for a uniform layer, and one particle
+        thrown up moves it by a fraction of its height only); mass and volume per unit width of
+        the whole slide."""
+        height = x[front] @ self.normal
         return {"time_s": t, "front_velocity_m_s": speed,
-                "thickness_m": float(height.max() + 0.5 * self.l0),
+                "thickness_m": float(2.0 * height.mean()),
                 "mass_kg_per_m": float(rho.sum() * self.l0 ** 2),
                 "volume_m2": float(len(x) * self.l0 ** 2)}
 

@@ -30,9 +30,12 @@ class Layout:
     fill: np.ndarray = None  # (N,) index of the fill a particle belongs to (-1 if none)
     n_bodies: int = 0
     v: np.ndarray = None  # (N, 2) initial velocities, m/s (zero unless a packing set them)
+    wall_segments: np.ndarray = None  # (M, 6) the walls as drawn: edge a, edge b, outward normal
 
     def __post_init__(self):
         n = len(self.kind)
+        if self.wall_segments is None:
+            self.wall_segments = np.zeros((0, 6))
         if self.fill is None:
             self.fill = np.full(n, -1, dtype=np.int32)
         if self.v is None:
@@ -161,8 +164,26 @@ def build_layout(scene, packing=False):
         ms.append(np.full(mask.sum(), -1, dtype=np.int64))
         bs.append(np.full(mask.sum(), -1, dtype=np.int32))
         fs.append(np.full(mask.sum(), -1, dtype=np.int32))
+    walls = list(scene.walls) + (list(scene.gates) if packing else [])
     return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), np.concatenate(bs),
-                  materials, lower, upper, np.concatenate(fs), len(clast_material))
+                  materials, lower, upper, np.concatenate(fs), len(clast_material),
+                  wall_segments=edges_of(walls))
+
+
+def edges_of(regions):
+    """(M, 6) edges of wall polygons: start (x, y), end (x, y), unit normal out of the wall.
+    The DEM contacts touch the walls as drawn (dem.py): on the lattice a slope is a staircase of
+    wall particles whose steps lock clasts in place."""
+    rows = []
+    for region in regions:
+        poly = np.asarray(region.polygon, dtype=np.float64)
+        ccw = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]) > 0
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            edge = b - a
+            # the right-hand normal points out of a counter-clockwise polygon
+            out = np.array([edge[1], -edge[0]]) / math.hypot(*edge) * (1.0 if ccw else -1.0)
+            rows.append(np.concatenate([a, b, out]))
+    return np.array(rows).reshape(-1, 6)
 
 
 def clast_sizes(fill):

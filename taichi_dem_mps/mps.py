@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_moving
+from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_fixed_solid, is_moving
 
 
 def lattice_constants(re, l0):
@@ -126,7 +126,10 @@ class MPSStages:
         as an inelastic collision. Keeps particles from clumping where the pressure solve is
         noisy (splashes, impacts). Fluid against a body member counts too (the member's share is
         then averaged into its body by the rigid projection; without it water was squeezed into a
-        landing cobble and shot out at 44 m/s); body against body is left to the DEM contacts."""
+        landing cobble and shot out at 44 m/s); body against body is left to the DEM contacts.
+        Fluid against a fixed wall or dummy particle counts as a collision with an immovable
+        partner: a clast sliding into the shore pushed a water particle through the one-particle
+        wall layer (it left at 936 m/s)."""
         dist = self.collision_distance
         e = self.collision_restitution
         dvi = ti.Vector.zero(self.pt.real, DIM)
@@ -139,12 +142,18 @@ class MPSStages:
             d = self.pt.x[j] - xi
             r2 = d.dot(d)
             kind_j = self.pt.kind[j]
-            if r2 < dist * dist and r2 > 0 and is_moving(kind_j) and not (kind_i == BODY and kind_j == BODY):
+            fixed = kind_j == WALL or kind_j == DUMMY
+            if r2 < dist * dist and r2 > 0 and (is_moving(kind_j) or (fixed and kind_i != BODY)) \
+                    and not (kind_i == BODY and kind_j == BODY):
                 nrm = d / ti.sqrt(r2)
-                approach = (vi - self.pt.v[j]).dot(nrm)
+                vj = ti.Vector.zero(self.pt.real, DIM)
+                share = 1.0  # of the approach an immovable partner reflects
+                if not fixed:
+                    vj = self.pt.v[j]
+                    share = self.pt.rho[j] / (mi + self.pt.rho[j])
+                approach = (vi - vj).dot(nrm)
                 if approach > 0:
-                    mj = self.pt.rho[j]
-                    dvi -= (1.0 + e) * mj / (mi + mj) * approach * nrm
+                    dvi -= (1.0 + e) * share * approach * nrm
         return dvi
 
     @ti.kernel
@@ -211,13 +220,19 @@ class MPSStages:
           extrapolated pressure (extrapolate_dummy_pressure), and p_i + p_j >= 0 keeps every
           pair repulsive.
 
+        A body member does not take pressure from wall and dummy particles: against a wall the
+        DEM contact is the solid's response, and a wall drawn on the lattice as a staircase
+        pushed members resting on a slope off it (a slab on a 20 degree slope chattered down it
+        at mu_f = 0.8).
+
         Also leaves the largest speed in u_max for the next step's time-step choice, and counts
         particles whose speed or position is not finite (NaN fails every comparison)."""
         coef = DIM / self.c.n0
         coef_c = 1.0 / self.c.sum_fx2
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
-            if is_moving(self.pt.kind[i]):
+            kind_i = self.pt.kind[i]
+            if is_moving(kind_i):
                 # sum_j (p_j -/+ p_i) e_j = sum_j p_j e_j -/+ p_i sum_j e_j: one pass finds both
                 # sums (and p^, the minimum, for Koshizuka's form).
                 xi = self.pt.x[i]
@@ -228,6 +243,8 @@ class MPSStages:
                     j = self.cells.nbr[i, k]
                     d = self.pt.x[j] - xi
                     r2 = d.dot(d)
+                    if kind_i == BODY and is_fixed_solid(self.pt.kind[j]):
+                        r2 = self.c.re_n * self.c.re_n  # out of reach: see the docstring
                     if ti.static(self.gradient == "constraint"):
                         if r2 < self.c.re_n * self.c.re_n:
                             e = d * (self.c.re_n / (r2 * ti.sqrt(r2)))

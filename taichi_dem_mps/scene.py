@@ -43,6 +43,9 @@ def parse_args(argv):
     ap.add_argument("--vtk", action="store_true",
                     help="also write ParaView particle files (vtk/NAME_*.vtu and NAME.vtu.series) at the frame times")
     ap.add_argument("--force", action="store_true", help="replace an existing output folder")
+    ap.add_argument("--cache", type=Path, help="folder of cached packings (default renders/.cache)")
+    ap.add_argument("--final-state", action="store_true",
+                    help="also write final_state.npz: every particle's x, v, p, kind, body at the end and x0 at t = 0")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
     return ap.parse_args(argv)
 
@@ -296,7 +299,8 @@ def start_from_packing(scene, args):
             sys.stderr.write(f"\r  packing: t = {t:6.3f} s, fastest solid particle {speed:7.4f} m/s ")
             sys.stderr.flush()
 
-    result = packed_layout(scene, CACHE_DIR, arch=args.arch, threads=args.threads, progress=report)
+    cache = args.cache if args.cache is not None else CACHE_DIR
+    result = packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
     if not args.quiet and sys.stderr.isatty():
         sys.stderr.write("\n")
     return result
@@ -348,10 +352,14 @@ def run(args):
         progress.close()
         for r in recorders:
             write_series(work, r, series[r.name])
+        if args.final_state:
+            snap = sim.particles.snapshot()
+            np.savez(work / "final_state.npz", x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
         summary = {
             "scene": scene.name,
             "source": scene.source,
             "particles": sim.counts(),
+            "tank": {"lower": list(sim.layout.lower), "upper": list(sim.layout.upper)},
             "steps": sim.steps,
             "simulated_time_s": sim.t,
             "wall_time_s": wall,

@@ -108,7 +108,8 @@ class Simulation:
             dem = DEMContacts(self.particles, bodies, self.cells, scene.solver.l0, k_n=d.k_n, k_s=d.k_s,
                               eta_n=ETA_N if d.eta_n is None else d.eta_n,
                               eta_s=ETA_S if d.eta_s is None else d.eta_s, mu_f=d.mu_f,
-                              substeps=d.substeps, cohesion=d.cohesion, sediment=d.sediment_contacts)
+                              substeps=d.substeps, cohesion=d.cohesion, sediment=d.sediment_contacts,
+                              wall_segments=self.layout.wall_segments)
         except ValueError as err:
             raise ConfigError(f"dem: {err}") from None
         return bodies, dem

@@ -1,0 +1,93 @@
+"""The paper's experiment (its figs. 4 and 5) at the default settings: the four landslide scenes
+run for their full 5 s, from a packing computed afresh (each test session has its own cache).
+
+What the paper found, asserted here: the first wave at the gauge is highest for sediment fluid
+alone, lower for each mixture, lowest for cobbles alone; the cobbles' deposit lies nearer the toe
+than the sediment fluid's, which runs further offshore. And in every scene: no particle leaves the
+tank, no NaN, every clast keeps its particles and its shape; the simulated wave height is within a
+factor 2.5 of Heller & Hager's estimate from the slide at entry. (Wall time per scene is a
+benchmark figure in the README, not asserted here.)
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from taichi_dem_mps import scene as scene_cli
+
+LANDSLIDES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
+
+
+@pytest.fixture(scope="session")
+def landslide_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("landslides")
+    out = {}
+    for name in LANDSLIDES:
+        folder = root / name
+        code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet",
+                               "--cache", str(root / "cache"), "--final-state"])
+        assert code == 0
+        out[name] = (json.loads((folder / "summary.json").read_text()), np.load(folder / "final_state.npz"))
+    return root, out
+
+
+@pytest.fixture
+def landslides(landslide_runs):
+    return landslide_runs[1]
+
+
+def crest(summary):
+    return summary["gauges"]["eta_1.000"]["first_crest_height_m"]
+
+
+def test_first_wave_ranks_as_in_the_paper(landslides):
+    heights = {name: crest(s) for name, (s, _) in landslides.items()}
+    assert all(h is not None and h > 0 for h in heights.values()), heights
+    for mixture in ("sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"):
+        assert heights["sediment_fluid"] > heights[mixture] > heights["cobbles"], heights
+
+
+def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(landslides):
+    cobbles = landslides["cobbles"][0]["deposit"]
+    fluid = landslides["sediment_fluid"][0]["deposit"]
+    assert abs(cobbles["centroid_m"][0]) < abs(fluid["centroid_m"][0]), (cobbles, fluid)
+    assert fluid["x_max_m"] > cobbles["x_max_m"]
+
+
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_landslide_invariants(landslides, name):
+    summary, state = landslides[name]
+    x = state["x"]
+    assert np.isfinite(x).all() and np.isfinite(state["v"]).all()
+    lower, upper = summary["tank"]["lower"], summary["tank"]["upper"]
+    moving = np.isin(state["kind"], (0, 1, 2))
+    assert (x[moving, 0] > lower[0]).all() and (x[moving, 0] < upper[0]).all() and (x[moving, 1] > lower[1]).all()
+    assert moving.sum() == sum(summary["particles"][k] for k in ("water", "sediment", "body"))
+    body = state["body"]
+    for b in range(int(body.max()) + 1):
+        members = np.flatnonzero(body == b)
+        d_now = np.linalg.norm(x[members, None] - x[None, members], axis=-1)
+        d_start = np.linalg.norm(state["x0"][members, None] - state["x0"][None, members], axis=-1)
+        np.testing.assert_allclose(d_now, d_start, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_wave_height_is_within_heller_hager_bounds(landslides, name):
+    summary, _ = landslides[name]
+    hh = summary["heller_hager_2010"]["eta_1.000"]
+    ratio = hh["simulated_max_wave_height_m"] / hh["wave_height_m"]
+    assert 1 / 2.5 <= ratio <= 2.5, hh
+
+
+def test_compare_reuses_the_runs_and_draws_figs_4_and_5(landslide_runs):
+    import imageio.v3 as iio
+    from taichi_dem_mps import compare
+    root, runs = landslide_runs
+    assert compare.main(["--renders", str(root)]) == 0
+    table = json.loads((root / "compare" / "compare.json").read_text())
+    assert {name: row["first_crest_height_m"] for name, row in table.items()} == \
+        {name: crest(s) for name, (s, _) in runs.items()}
+    for fig in ("fig4_snapshots.png", "fig5_gauges.png"):
+        image = iio.imread(root / "compare" / fig)
+        assert image.shape[0] > 200 and image.shape[1] > 400 and image.std() > 10
