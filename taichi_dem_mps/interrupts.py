@@ -1,0 +1,53 @@
+"""Stopping a run cleanly on SIGINT (Ctrl-C) or SIGTERM (``kill``, a batch scheduler's limit).
+
+While a ``StopOnSignal`` is active the first of these signals only asks for a stop: the run
+finishes the step it is in, writes a checkpoint, closes its CSV and video files and exits with
+128 + the signal number (130 for SIGINT, 143 for SIGTERM: the shell's convention). The handlers
+then go back to the previous ones, so a second signal stops the process at once.
+"""
+
+import signal
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(Exception):
+    """A run stopped on request after a whole step."""
+
+    def __init__(self, signum):
+        self.signum = signum
+        self.name = signal.Signals(signum).name
+        self.exit_code = 128 + signum
+        super().__init__(f"interrupted by {self.name}")
+
+
+class StopOnSignal:
+    """Context manager; calling it says whether a stop has been asked for."""
+
+    def __init__(self):
+        self.signum = None
+        self.previous = {}
+
+    def __enter__(self):
+        self.previous = {s: signal.signal(s, self._ask) for s in SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        self._restore()
+        return False
+
+    def __call__(self):
+        return self.signum is not None
+
+    def _ask(self, signum, frame):
+        self.signum = signum
+        self._restore()
+
+    def _restore(self):
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+        self.previous = {}
+
+    def raise_if_asked(self):
+        if self.signum is not None:
+            raise Interrupted(self.signum)
