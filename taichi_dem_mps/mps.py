@@ -77,7 +77,8 @@ def pair_viscosity(kind_j, mu_i, mu_j):
 class MPSStages:
     """The MPS stages of one step (SPEC 5, steps 1, 3 and 5) on a particle store."""
 
-    def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution):
+    def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution,
+                 box):
         self.pt = particles
         self.cells = cells
         self.c = constants
@@ -86,6 +87,11 @@ class MPSStages:
         self.collision_restitution = float(collision_restitution)
         self.u_max = ti.field(particles.real, ())
         self.non_finite = ti.field(ti.i32, ())
+        # Moving particles must stay in ``box`` ((x0, y0), (x1, y1)), m: outside it they have left
+        # the tank and the neighbour grid, which clamps them into its edge cells.
+        self.box_lower = ti.Vector([float(box[0][0]), float(box[0][1])])
+        self.box_upper = ti.Vector([float(box[1][0]), float(box[1][1])])
+        self.escaped = ti.field(ti.i32, ())
 
     @ti.func
     def viscous_and_gravity_acceleration(self, i):
@@ -176,12 +182,18 @@ class MPSStages:
             else:
                 self.pt.surface[i] = 0
 
+    @ti.func
+    def outside_box(self, x):
+        return x[0] < self.box_lower[0] or x[1] < self.box_lower[1] or \
+            x[0] > self.box_upper[0] or x[1] > self.box_upper[1]
+
     @ti.kernel
     def correct_by_pressure_gradient(self, dt: ti.template()):
         """u' = -(dt/rho_i) <grad p>_i with the minimum-pressure form; u += u', r += dt u'
         (SPEC 5.5). Dummy particles carry no pressure and are left out of the sum. Also leaves
         the largest speed in u_max for the next step's time-step choice, and counts particles
-        whose speed or position is not finite (NaN fails every comparison)."""
+        whose speed or position is not finite (NaN fails every comparison) and those outside
+        the box."""
         coef = DIM / self.c.n0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
@@ -205,6 +217,7 @@ class MPSStages:
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
         self.non_finite[None] = 0
+        self.escaped[None] = 0
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
                 self.pt.v[i] += self.pt.dv[i]
@@ -213,3 +226,5 @@ class MPSStages:
                 ti.atomic_max(self.u_max[None], speed)
                 if not (speed < 1e30 and ti.abs(self.pt.x[i][0]) < 1e30 and ti.abs(self.pt.x[i][1]) < 1e30):
                     self.non_finite[None] += 1
+                elif self.outside_box(self.pt.x[i]):
+                    self.escaped[None] += 1

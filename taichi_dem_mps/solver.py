@@ -29,7 +29,7 @@ class StepLimitError(SimulationFailure):
 
 
 class BlowUp(SimulationFailure):
-    """A particle went non-finite or faster than solver.max_speed."""
+    """A particle went non-finite, faster than solver.max_speed, or out of the tank."""
 
 
 class StageProfile:
@@ -63,13 +63,14 @@ class Simulation:
         self.particles = Particles(n, self.real)
         self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu, lay.body)
         self.constants = MPSConstants.for_spacing(s.l0, s.re_number_density, s.re_laplacian)
-        # The grid spans the tank and room above it for splashes; anything beyond is clamped.
+        # The grid spans the tank and room above it for splashes; anything beyond is clamped, and
+        # a moving particle beyond it has escaped (watch_for_blow_up).
         height = lay.upper[1] - lay.lower[1]
-        self.cells = CellList(self.particles, lay.lower, (lay.upper[0], lay.upper[1] + 0.5 * height),
-                              self.constants.re_lap, s.max_neighbours,
+        self.box = (lay.lower, (lay.upper[0], lay.upper[1] + 0.5 * height))
+        self.cells = CellList(self.particles, *self.box, self.constants.re_lap, s.max_neighbours,
                               close_radius=s.collision_distance * s.l0)
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
-                             s.collision_distance * s.l0, s.collision_restitution)
+                             s.collision_distance * s.l0, s.collision_restitution, self.box)
         self.pressure = PressureSolver(self.particles, self.cells, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
@@ -195,27 +196,40 @@ class Simulation:
         limit = self.scene.solver.max_speed
         bad = self.mps.non_finite[None]
         u_max = self.mps.u_max[None]
-        if not bad and u_max <= limit:
+        escaped = self.mps.escaped[None]
+        if not bad and not escaped and u_max <= limit:
             return
         snap = self.particles.snapshot()
         speed = np.linalg.norm(snap["v"], axis=1)
         finite = np.isfinite(speed) & np.isfinite(snap["x"]).all(axis=1)
-        worst = np.flatnonzero(~finite) if bad else np.argsort(-np.where(finite, speed, 0))[:5]
-        worst = worst[:5]
-        who = ", ".join(f"#{i} ({KIND_NAMES[int(snap['kind'][i])]} at x = {snap['x'][i, 0]:.3f}, "
-                        f"y = {snap['x'][i, 1]:.3f} m, {speed[i]:.3g} m/s)" for i in worst)
-        what = f"{bad} particles are not finite" if bad else \
-            f"speed {u_max:.3g} m/s exceeds solver.max_speed = {limit:g} m/s"
         cause = ("a step too long for the pressure solve or the DEM springs, particles squeezed "
                  "against a wall or a clast, or a material far outside the usual range: lower "
                  "solver.dt or solver.courant_limit")
+        if bad:
+            worst = np.flatnonzero(~finite)
+            what = f"{bad} particles are not finite"
+        elif escaped:
+            (x0, y0), (x1, y1) = self.box
+            x = snap["x"]
+            worst = np.flatnonzero(finite & ((x[:, 0] < x0) | (x[:, 0] > x1) | (x[:, 1] < y0) | (x[:, 1] > y1)))
+            what = (f"{escaped} particles left the tank [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m "
+                    f"(the walls' bounding box and the splash room above it)")
+            cause = ("an opening in the walls (a wall thinner than l0, or a side left open), or "
+                     "particles shot through a wall by " + cause)
+        else:
+            worst = np.argsort(-np.where(finite, speed, 0))
+            what = f"speed {u_max:.3g} m/s exceeds solver.max_speed = {limit:g} m/s"
+        worst = worst[:5]
+        who = ", ".join(f"#{i} ({KIND_NAMES[int(snap['kind'][i])]} at x = {snap['x'][i, 0]:.3f}, "
+                        f"y = {snap['x'][i, 1]:.3f} m, {speed[i]:.3g} m/s)" for i in worst)
         raise BlowUp(f"step {self.steps}, t = {self.t:.4f} s: {what}; worst: {who}. Likely cause: {cause}")
 
-    def advance_to(self, t_target):
-        """Step until t_target is reached or passed. Steps are never shortened to land on it:
+    def advance_to(self, t_target, stop=lambda: False):
+        """Step until t_target is reached or passed, or stop() is true (checked between steps,
+        so an interrupted run ends on a whole step). Steps are never shortened to land on it:
         the density-error source scales with 1/dt^2, so a sudden shorter step kicks the
         pressure (measured: a halved step doubled the still-water bottom pressure)."""
-        while self.t < t_target - 1e-9 * self.scene.solver.dt:
+        while self.t < t_target - 1e-9 * self.scene.solver.dt and not stop():
             self.step()
 
     # ------------------------------------------------------------------ reporting
