@@ -128,6 +128,7 @@ class OutputConfig:
     front: FrontOutput = None
     bottom_pressure: BottomPressureOutput = None
     rebounds: ReboundOutput = None
+    checkpoint_interval: float = None  # s of simulated time between checkpoints; None: none
 
 
 @dataclass(frozen=True)
@@ -291,8 +292,12 @@ def _list_of_tables(value, path):
 
 
 def _output(table, path="output"):
-    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds"), path)
+    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds", "checkpoint_interval"), path)
     interval = _number(table.get("interval", 0.01), f"{path}.interval", positive=True)
+    checkpoint_interval = None
+    if "checkpoint_interval" in table:
+        checkpoint_interval = _number(table["checkpoint_interval"], f"{path}.checkpoint_interval",
+                                      positive=True)
     front = bottom = None
     if "front" in table:
         front = _dataclass_table(FrontOutput, table["front"], f"{path}.front", {
@@ -310,7 +315,7 @@ def _output(table, path="output"):
     if "rebounds" in table:
         rebounds = _dataclass_table(ReboundOutput, table["rebounds"], f"{path}.rebounds",
                                     {"body": lambda v, p: _number(v, p, integer=True, minimum=0)})
-    return OutputConfig(interval, front, bottom, rebounds)
+    return OutputConfig(interval, front, bottom, rebounds, checkpoint_interval=checkpoint_interval)
 
 
 TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",

@@ -3,17 +3,21 @@
 Build the simulation from the scene file, step it to the end, record its series at the output
 interval, render frames sampled in simulated time, and write everything into the output
 folder (default ``renders/NAME/``): summary.json, one CSV and plot per series, NAME.mp4/.gif.
-Outputs are written to a temporary folder beside the target and moved into place at the end,
-so a failed run leaves nothing half-written.
+Outputs are written to ``.NAME.partial/`` beside the target and moved into place at the end, so
+a finished run is never half-written. A run that stops early (a failure, SIGINT or SIGTERM)
+leaves that folder with its readable partial outputs and its checkpoints (``checkpoints/``),
+from which ``--resume`` continues.
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import math
+import os
+import shlex
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,8 +26,10 @@ import numpy as np
 
 from .config import ConfigError, load_scene
 from .failures import SimulationFailure
+from .interrupts import Interrupted, StopOnSignal
 
 REPO_RENDERS = Path(__file__).resolve().parent.parent / "renders"
+CHECKPOINTS = "checkpoints"  # subfolder of the partial folder
 
 
 def parse_args(argv):
@@ -42,7 +48,12 @@ def parse_args(argv):
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
     ap.add_argument("--vtk", action="store_true",
                     help="also write ParaView particle files (vtk/NAME_*.vtu and NAME.vtu.series) at the frame times")
-    ap.add_argument("--force", action="store_true", help="replace an existing output folder")
+    ap.add_argument("--checkpoint-every", type=float, metavar="S",
+                    help="write a checkpoint every S simulated seconds (overrides output.checkpoint_interval)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the unfinished run in .NAME.partial/ from its newest checkpoint")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing output folder (and start over from an unfinished run)")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
     return ap.parse_args(argv)
 
@@ -71,6 +82,8 @@ def apply_overrides(scene, args):
         scene = scene.with_solver(**changes)
     if positive(args.duration, "--duration") is not None:
         scene = replace(scene, duration=args.duration)
+    if positive(args.checkpoint_every, "--checkpoint-every") is not None:
+        scene = replace(scene, output=replace(scene.output, checkpoint_interval=args.checkpoint_every))
     positive(args.fps, "--fps")
     if args.threads is not None and args.threads < 1:
         raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
@@ -110,39 +123,69 @@ def output_times(duration, interval):
     return times
 
 
-def simulate(sim, recorders, frames, duration, interval, progress):
-    """Step to the end, sampling every recorder at each output time and rendering frames at
-    theirs (at the first step that reaches the time: steps are not shortened to land on it);
-    returns the series {name: rows}."""
+class Schedule:
+    """The simulated times at which a run samples its recorders, renders frames and writes
+    checkpoints, and how many of each are done (a checkpoint stores ``done``; a resume continues
+    from it). A time is due at the first step that reaches it: steps are not shortened to land
+    on it."""
+
+    def __init__(self, sim, duration, interval, frame_times, checkpoint_interval, done=None):
+        self.sim = sim
+        checkpoints = output_times(duration, checkpoint_interval) if checkpoint_interval else []
+        self.times = {
+            "samples": output_times(duration, interval),
+            "frames": list(frame_times),
+            # none at the end: the finished run is then written out instead
+            "checkpoints": [t for t in checkpoints if t < duration - 1e-12],
+        }
+        self.done = dict(done) if done else {name: 0 for name in self.times}
+
+    def due(self, name):
+        k = self.done[name]
+        times = self.times[name]
+        return k < len(times) and times[k] <= self.sim.t + 1e-9 * self.sim.scene.solver.dt
+
+    def pass_due(self, name):
+        """True if a time of ``name`` is due; marks every due one done."""
+        hit = self.due(name)
+        while self.due(name):
+            self.done[name] += 1
+        return hit
+
+    def outputs_pending(self):
+        return any(self.done[n] < len(self.times[n]) for n in ("samples", "frames"))
+
+    def next_time(self):
+        return min(times[self.done[n]] for n, times in self.times.items() if self.done[n] < len(times))
+
+
+def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop):
+    """Step to the end, appending every recorder's sample to ``series`` {name: rows} at each
+    output time, rendering frames at theirs and writing checkpoints at theirs. A stop asked for
+    (``stop()``, by a signal) ends the run after the step in progress, with a checkpoint."""
     snap = sim.particles.snapshot()
-    series = {r.name: [r.sample(0.0, snap)] for r in recorders}
-    frame_queue = list(frames.times) if frames else []
-    sample_queue = output_times(duration, interval)
-    while sample_queue or frame_queue:
-        due = lambda queue: bool(queue) and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt  # noqa: E731
-        if due(frame_queue):
+    while True:
+        if schedule.pass_due("frames"):
             frames.render(sim.t, snap)
-            while due(frame_queue):
-                frame_queue.pop(0)
-        if due(sample_queue):
+        if schedule.pass_due("samples"):
             for r in recorders:
                 series[r.name].append(r.sample(sim.t, snap))
-            while due(sample_queue):
-                sample_queue.pop(0)
-        if sample_queue or frame_queue:
-            sim.advance_to(min(sample_queue[:1] + frame_queue[:1]))
-            snap = sim.particles.snapshot()
+        if not schedule.outputs_pending():
+            return
+        if schedule.pass_due("checkpoints") or stop():
+            save_checkpoint(series, {"done": schedule.done, **frames.state()})
+        stop.raise_if_asked()
+        sim.advance_to(schedule.next_time(), stop)
+        snap = sim.particles.snapshot()
         progress.update(sim.t, sim.steps)
-    return series
 
 
 class Frames:
     """Outputs sampled in simulated time at the frame rate: video frames and/or VTK files."""
 
-    def __init__(self, writer, vtk, times, view, l0):
+    def __init__(self, writer, vtk, view, l0):
         self.writer = writer
         self.vtk = vtk
-        self.times = times
         self.view = view
         self.l0 = l0
 
@@ -152,6 +195,28 @@ class Frames:
             self.writer.append(render_frame(snap, self.view, t=t, size=(960, 480), l0=self.l0))
         if self.vtk is not None:
             self.vtk.write(t, snap)
+
+    def state(self):
+        return {"video_frames": self.writer.n_frames if self.writer is not None else 0,
+                "vtk_files": list(self.vtk.files) if self.vtk is not None else []}
+
+    def resume(self, state, folder, name):
+        """Carry on from a checkpoint's ``state``: the video frames written up to it go into the
+        new video first (the interrupted MP4 is moved aside while it is read, so a resume that
+        is itself interrupted finds it again), and the VTK index keeps its files."""
+        if self.vtk is not None:
+            self.vtk.files = list(state["vtk_files"])
+        if self.writer is None or not state["video_frames"]:
+            return
+        old, aside = folder / f"{name}.mp4", folder / f"{name}.interrupted.mp4"
+        try:
+            if not aside.exists():
+                os.replace(old, aside)
+            self.writer.replay(aside, state["video_frames"])
+        except (OSError, RuntimeError, ValueError) as err:
+            raise ConfigError(f"--resume: cannot carry the partial video over ({err}); "
+                              f"start over with --force") from None
+        aside.unlink()
 
 
 def write_series(folder, recorder, rows):
@@ -202,8 +267,65 @@ def report_series(sim, folder, series):
     return report
 
 
+def partial_folder(target):
+    """Where a run writes until it has finished: beside the target, hidden, under a name that a
+    later ``--resume`` of the same target finds."""
+    return target.parent / f".{target.name}.partial"
+
+
+def run_settings(args):
+    """The options besides the scene that shape a run's outputs: a resume must use the same."""
+    return {"fps": args.fps, "video": not args.no_video, "vtk": args.vtk}
+
+
+def prepare_work_folder(work, args, description):
+    """Make the folder a fresh run writes into, or find the checkpoint a resumed one continues
+    from (returned; None for a fresh run). An unfinished run's folder that holds a checkpoint
+    is replaced only with --force; one without a checkpoint holds nothing to resume."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if args.resume:
+        if saved is None:
+            raise ConfigError(f"--resume: no checkpoint in {work / CHECKPOINTS} to continue from")
+        ckpt = Checkpoint(saved)
+        ckpt.check_matches(description)
+        return ckpt
+    if saved is not None and not args.force:
+        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
+                          f"pass --resume to continue it or --force to start over")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    return None
+
+
+class Stopped(Exception):
+    """A run that ended early, leaving its partial outputs (and checkpoints) in its work folder."""
+
+    def __init__(self, message, exit_code, resumable):
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.resumable = resumable
+
+
+def stopped(err, sim, work):
+    """The Stopped report for a failure or an interruption: what happened, where the partial
+    run lies and which checkpoint it can go on from."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if saved is None:
+        where = (f"partial outputs in {work}; no checkpoint was written (set "
+                 f"output.checkpoint_interval or --checkpoint-every to keep some)")
+    else:
+        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
+    if isinstance(err, Interrupted):
+        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+    return Stopped(f"simulation stopped: {err}\n{where}", 3, saved is not None)
+
+
 def run(args):
     # Taichi is imported only here, after the scene has been read: a bad scene is refused at once.
+    from .checkpoint import describe, save
     from .diagnostics import recorders_for
     from .solver import Simulation
     from .video import VideoWriter, frame_times
@@ -213,72 +335,109 @@ def run(args):
     if target.exists() and not args.force:
         raise ConfigError(f"--out: {target} already exists; pass --force to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{scene.name}-", dir=target.parent))
+    work = partial_folder(target)
+    description = describe(scene, run_settings(args))
+    ckpt = prepare_work_folder(work, args, description)
     try:
         t0 = time.perf_counter()
         sim = Simulation(scene, arch=args.arch, threads=args.threads)
+        if ckpt is not None:
+            ckpt.restore(sim)
         build_s = time.perf_counter() - t0
         recorders = recorders_for(sim)
-        progress = Progress(scene.duration, not args.quiet)
-        t1 = time.perf_counter()
-        view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
-        vtk = None
-        if args.vtk:
-            from .vtk import VTKSeries
-            (work / "vtk").mkdir()
-            vtk = VTKSeries(work / "vtk", scene.name)
-        times = list(frame_times(scene.duration, args.fps))
-        if args.no_video:
-            frames = Frames(None, vtk, times, view, scene.solver.l0) if vtk else None
-            series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
-        else:
-            with VideoWriter(work, scene.name, fps=args.fps) as writer:
-                frames = Frames(writer, vtk, times, view, scene.solver.l0)
-                series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress)
+    except BaseException:
+        if ckpt is None:  # a fresh run refused before its first step leaves nothing behind
+            shutil.rmtree(work, ignore_errors=True)
+        raise
+    if ckpt is None:
+        snap = sim.particles.snapshot()
+        series = {r.name: [r.sample(0.0, snap)] for r in recorders}
+    else:
+        series = ckpt.series()
+    progress = Progress(scene.duration, not args.quiet)
+    t1 = time.perf_counter()
+    view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
+    vtk = None
+    if args.vtk:
+        from .vtk import VTKSeries
+        (work / "vtk").mkdir(exist_ok=True)
+        vtk = VTKSeries(work / "vtk", scene.name)
+    times = frame_times(scene.duration, args.fps) if args.vtk or not args.no_video else []
+    schedule = Schedule(sim, scene.duration, scene.output.interval, times,
+                        scene.output.checkpoint_interval, ckpt.progress["done"] if ckpt else None)
+
+    def save_checkpoint(series, state):
+        save(work / CHECKPOINTS, sim, description, series, state)
+
+    try:
+        with StopOnSignal() as stop, \
+                (VideoWriter(work, scene.name, fps=args.fps) if not args.no_video
+                 else contextlib.nullcontext()) as writer:
+            frames = Frames(writer, vtk, view, scene.solver.l0)
+            if ckpt is not None:
+                frames.resume(ckpt.progress, work, scene.name)
+            simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop)
+    except (SimulationFailure, Interrupted) as err:
+        progress.close()
+        write_all_series(work, recorders, series)
+        raise stopped(err, sim, work) from None
+    finally:
         if vtk is not None:
             vtk.close()
-        wall = time.perf_counter() - t1
-        progress.close()
-        for r in recorders:
-            write_series(work, r, series[r.name])
-        summary = {
-            "scene": scene.name,
-            "source": scene.source,
-            "particles": sim.counts(),
-            "steps": sim.steps,
-            "simulated_time_s": sim.t,
-            "wall_time_s": wall,
-            "build_time_s": build_s,
-            "dt_min_s": sim.dt_min,
-            "dt_max_s": sim.dt_max,
-            "steps_reduced_by_limits": sim.reduced_steps,
-            "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
-            "settings": sim.settings(),
-            "arch": args.arch,
-            "threads": args.threads,
-            "stage_profile": sim.profile.as_dict(),
-        }
-        summary.update(report_series(sim, work, series))
-        (work / "summary.json").write_text(json.dumps(summary, indent=2))
-        if target.exists():
-            shutil.rmtree(target)
-        work.rename(target)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+    wall = time.perf_counter() - t1
+    progress.close()
+    write_all_series(work, recorders, series)
+    summary = {
+        "scene": scene.name,
+        "source": scene.source,
+        "particles": sim.counts(),
+        "steps": sim.steps,
+        "simulated_time_s": sim.t,
+        "wall_time_s": wall,
+        "build_time_s": build_s,
+        "resumed_from_s": ckpt.t if ckpt else None,
+        "dt_min_s": sim.dt_min,
+        "dt_max_s": sim.dt_max,
+        "steps_reduced_by_limits": sim.reduced_steps,
+        "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
+        "settings": sim.settings(),
+        "arch": args.arch,
+        "threads": args.threads,
+        "stage_profile": sim.profile.as_dict(),
+    }
+    summary.update(report_series(sim, work, series))
+    (work / "summary.json").write_text(json.dumps(summary, indent=2))
+    shutil.rmtree(work / CHECKPOINTS, ignore_errors=True)
+    if target.exists():
+        shutil.rmtree(target)
+    work.rename(target)
     return target, summary
 
 
+def write_all_series(folder, recorders, series):
+    for r in recorders:
+        write_series(folder, r, series[r.name])
+
+
+def resume_command(argv):
+    """The command line that continues an interrupted run."""
+    return shlex.join([sys.executable, "-m", "taichi_dem_mps.scene",
+                       *(a for a in argv if a != "--resume"), "--resume"])
+
+
 def main(argv=None):
-    args = parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
     try:
         target, summary = run(args)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except SimulationFailure as err:
-        print(f"simulation stopped: {err}", file=sys.stderr)
-        return 3
+    except Stopped as err:
+        print(err, file=sys.stderr)
+        if err.resumable:
+            print(f"resume with: {resume_command(argv)}", file=sys.stderr)
+        return err.exit_code
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
     return 0

@@ -72,6 +72,23 @@ class VideoWriter:
             self._gif_frames.append(_gif_frame(frame, self.gif_max_width))
         self.n_frames += 1
 
+    def replay(self, path, n):
+        """Append the first n frames of an earlier MP4 (a resumed run carries its interrupted
+        part over this way: an MP4 cannot be appended to in place, so those frames are decoded
+        and encoded again, once more through x264 at MP4_CRF)."""
+        reader = imageio.get_reader(path, format="FFMPEG")
+        try:
+            copied = 0
+            for frame in reader:
+                if copied == n:
+                    break
+                self.append(frame)
+                copied += 1
+        finally:
+            reader.close()
+        if copied < n:
+            raise ValueError(f"{path} holds {copied} frames, fewer than the {n} expected")
+
     def close(self):
         if self._closed:
             return
