@@ -320,7 +320,8 @@ def stopped(err, sim, work):
         where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
     if isinstance(err, Interrupted):
         return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
-    return Stopped(f"simulation stopped: {err}\n{where}", 3, saved is not None)
+    # The same scene would fail the same way: no resume hint, the checkpoint is for inspection.
+    return Stopped(f"simulation stopped: {err}\n{where}", 3, False)
 
 
 def run(args):

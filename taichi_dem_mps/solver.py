@@ -214,8 +214,9 @@ class Simulation:
             worst = np.flatnonzero(finite & ((x[:, 0] < x0) | (x[:, 0] > x1) | (x[:, 1] < y0) | (x[:, 1] > y1)))
             what = (f"{escaped} particles left the tank [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m "
                     f"(the walls' bounding box and the splash room above it)")
-            cause = ("an opening in the walls (a wall thinner than l0, or a side left open), or "
-                     "particles shot through a wall by " + cause)
+            cause = ("an opening in the walls (a side left open, or a wall thinner than its wall "
+                     "and dummy layers), or particles shot through a wall by a step too long: "
+                     "lower solver.dt or solver.courant_limit")
         else:
             worst = np.argsort(-np.where(finite, speed, 0))
             what = f"speed {u_max:.3g} m/s exceeds solver.max_speed = {limit:g} m/s"

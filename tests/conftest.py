@@ -1,3 +1,5 @@
+import json
+
 import pytest
 
 from taichi_dem_mps import runtime
@@ -25,3 +27,24 @@ def scene_dict(**solver):
 def _taichi_quiet():
     yield
     runtime.reset()
+
+
+def toml_value(value):
+    """A TOML literal for a scene value (inline tables, so any nesting fits on one line)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return {"nan": "nan", "inf": "inf", "-inf": "-inf"}.get(repr(value), repr(value))
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON's escapes are valid in TOML basic strings
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in value.items()) + "}"
+
+
+def write_scene(path, data):
+    """Write a scene dict as a TOML file (one `key = value` line per top-level key)."""
+    path.write_text("".join(f"{json.dumps(k)} = {toml_value(v)}\n" for k, v in data.items()))
+    return path
