@@ -22,6 +22,12 @@ class ConfigError(ValueError):
     """A scene the program cannot run; the message names the key and what is allowed."""
 
 
+# Sizes no run can reach, refused when the scene is read, before anything is allocated.
+MAX_LATTICE_SITES = 50_000_000  # sites in the tank's box: ~1.6 GB for their coordinates and masks
+MAX_RECORDS = 1_000_000  # samples, frames or checkpoints in one run (a 1 s dam break takes 200)
+MAX_KERNEL_INT = 2 ** 31 - 1  # counts handed to Taichi kernels, which take 32-bit integers
+
+
 # ----------------------------------------------------------------------------- typed objects
 
 @dataclass(frozen=True)
@@ -246,7 +252,8 @@ def _solver(table, path="solver"):
         "compressibility": lambda v, p: _number(v, p, minimum=0.0),
         "relaxation": frac,
         "pressure_tolerance": lambda v, p: _number(v, p, positive=True, maximum=0.1),
-        "max_pressure_iterations": lambda v, p: _number(v, p, integer=True, minimum=1),
+        "max_pressure_iterations": lambda v, p: _number(v, p, integer=True, minimum=1,
+                                                        maximum=MAX_KERNEL_INT),
         "pressure_solver": lambda v, p: _string(v, p, ("auto", "one_kernel", "kernel_per_phase")),
         "collision_distance": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
         "collision_restitution": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
@@ -384,6 +391,7 @@ def scene_from_dict(data, source=""):
     scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
                         tuple(fluids), output, bodies, dem, source)
     _check_geometry(scene)
+    check_run_size(scene)
     if output.rebounds is not None and output.rebounds.body >= len(bodies):
         raise ConfigError(f"output.rebounds.body: the scene has {len(bodies)} bodies, "
                           f"got {output.rebounds.body}")
@@ -397,6 +405,32 @@ def _check_geometry(scene):
         if x0 < wx0 or x1 > wx1 or y0 < wy0:
             raise ConfigError(f"fluids[{k}]: block [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m lies "
                               f"outside the tank [{wx0:g}, {wx1:g}] x [{wy0:g}, ...] m")
+    for k, body in enumerate(scene.bodies):
+        key, (x, y) = ("centre", body.centre) if body.particles else ("origin", body.origin)
+        if not (wx0 <= x <= wx1 and wy0 <= y <= wy1):
+            raise ConfigError(f"bodies[{k}].{key}: [{x:g}, {y:g}] m lies outside the tank "
+                              f"[{wx0:g}, {wx1:g}] x [{wy0:g}, {wy1:g}] m")
+
+
+def check_run_size(scene):
+    """Refuse a scene whose lattice or output schedule no run could hold (checked again after
+    command-line overrides)."""
+    (wx0, wy0), (wx1, wy1) = tank_bounds(scene)
+    l0 = scene.solver.l0
+    sites = (wx1 - wx0) / l0 * ((wy1 - wy0) / l0)  # a float: inf rather than a huge integer
+    if sites > MAX_LATTICE_SITES:
+        raise ConfigError(f"solver.l0: {l0:g} m makes {sites:.3g} lattice sites in the tank, more than "
+                          f"{MAX_LATTICE_SITES:,}; choose a coarser spacing")
+    for k, body in enumerate(scene.bodies):
+        if body.particles > sites:
+            raise ConfigError(f"bodies[{k}].particles: {body.particles} particles do not fit in the "
+                              f"tank's {sites:.0f} lattice sites")
+    out = scene.output
+    for key, interval in (("output.interval", out.interval),
+                          ("output.checkpoint_interval", out.checkpoint_interval)):
+        if interval is not None and scene.duration / interval > MAX_RECORDS:
+            raise ConfigError(f"{key}: {interval:g} s over duration = {scene.duration:g} s makes "
+                              f"{scene.duration / interval:.3g} records, more than {MAX_RECORDS:,}")
 
 
 def tank_bounds(scene):

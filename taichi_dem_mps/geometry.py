@@ -73,10 +73,7 @@ def build_layout(scene):
     s = scene.solver
     l0 = s.l0
     lower, upper = tank_bounds(scene)
-    gx, gy = lattice(lower, upper, l0)
-    if gx.size > 50_000_000:
-        raise ConfigError(f"solver.l0: {l0:g} m makes {gx.size:,} lattice sites in the tank; "
-                          f"choose a coarser spacing")
+    gx, gy = lattice(lower, upper, l0)  # its size was bounded when the scene was read
     solid = np.zeros(gx.shape, dtype=bool)
     for wall in scene.walls:
         solid |= inside(wall, gx, gy)

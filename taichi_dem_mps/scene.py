@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, load_scene
+from .config import MAX_RECORDS, ConfigError, check_run_size, load_scene
 from .failures import SimulationFailure
 from .interrupts import Interrupted, StopOnSignal
 
@@ -85,6 +85,10 @@ def apply_overrides(scene, args):
     if positive(args.checkpoint_every, "--checkpoint-every") is not None:
         scene = replace(scene, output=replace(scene.output, checkpoint_interval=args.checkpoint_every))
     positive(args.fps, "--fps")
+    if (args.vtk or not args.no_video) and scene.duration * args.fps > MAX_RECORDS:
+        raise ConfigError(f"--fps: {args.fps:g} frames/s over {scene.duration:g} s makes more than "
+                          f"{MAX_RECORDS:,} frames")
+    check_run_size(scene)
     if args.threads is not None and args.threads < 1:
         raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
     return scene
