@@ -97,8 +97,11 @@ def apply_overrides(scene, args):
 class Progress:
     """One self-rewriting line on a terminal: simulated time, steps per second, ETA."""
 
-    def __init__(self, total, enabled):
+    def __init__(self, total, enabled, t_start=0.0, steps_start=0):
         self.total = total
+        # where the run (or its resumed part) began, so rates count only this process's work
+        self.t_start = t_start
+        self.steps_start = steps_start
         self.enabled = enabled and sys.stderr.isatty()
         self.start = time.perf_counter()
         self.last = 0.0
@@ -109,8 +112,9 @@ class Progress:
             return
         self.last = now
         elapsed = now - self.start
-        eta = elapsed * (self.total - t) / t if t > 0 else float("nan")
-        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {steps / elapsed:7.1f} steps/s  "
+        done = t - self.t_start
+        eta = elapsed * (self.total - t) / done if done > 0 else float("nan")
+        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
                          f"ETA {eta:6.1f} s ")
         sys.stderr.flush()
 
@@ -359,7 +363,7 @@ def run(args):
         series = {r.name: [r.sample(0.0, snap)] for r in recorders}
     else:
         series = ckpt.series()
-    progress = Progress(scene.duration, not args.quiet)
+    progress = Progress(scene.duration, not args.quiet, sim.t, sim.steps)
     t1 = time.perf_counter()
     view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
     vtk = None
