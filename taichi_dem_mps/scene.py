@@ -347,6 +347,7 @@ def run(args):
     work = partial_folder(target)
     description = describe(scene, run_settings(args))
     ckpt = prepare_work_folder(work, args, description)
+    stepping = False
     try:
         t0 = time.perf_counter()
         sim = Simulation(scene, arch=args.arch, threads=args.threads)
@@ -354,73 +355,77 @@ def run(args):
             ckpt.restore(sim)
         build_s = time.perf_counter() - t0
         recorders = recorders_for(sim)
-    except BaseException:
-        if ckpt is None:  # a fresh run refused before its first step leaves nothing behind
-            shutil.rmtree(work, ignore_errors=True)
-        raise
-    if ckpt is None:
-        snap = sim.particles.snapshot()
-        series = {r.name: [r.sample(0.0, snap)] for r in recorders}
-    else:
-        series = ckpt.series()
-    progress = Progress(scene.duration, not args.quiet, sim.t, sim.steps)
-    t1 = time.perf_counter()
-    view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
-    vtk = None
-    if args.vtk:
-        from .vtk import VTKSeries
-        (work / "vtk").mkdir(exist_ok=True)
-        vtk = VTKSeries(work / "vtk", scene.name)
-    times = frame_times(scene.duration, args.fps) if args.vtk or not args.no_video else []
-    schedule = Schedule(sim, scene.duration, scene.output.interval, times,
-                        scene.output.checkpoint_interval, ckpt.progress["done"] if ckpt else None)
+        progress = Progress(scene.duration, not args.quiet, sim.t, sim.steps)
+        t1 = time.perf_counter()
+        view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
+        vtk = None
+        if args.vtk:
+            from .vtk import VTKSeries
+            (work / "vtk").mkdir(exist_ok=True)
+            vtk = VTKSeries(work / "vtk", scene.name)
+        times = frame_times(scene.duration, args.fps) if args.vtk or not args.no_video else []
+        schedule = Schedule(sim, scene.duration, scene.output.interval, times,
+                            scene.output.checkpoint_interval, ckpt.progress["done"] if ckpt else None)
+        series = initial_series(sim, recorders) if ckpt is None else ckpt.series()
 
-    def save_checkpoint(series, state):
-        save(work / CHECKPOINTS, sim, description, series, state)
+        def save_checkpoint(series, state):
+            save(work / CHECKPOINTS, sim, description, series, state)
 
-    try:
-        with StopOnSignal() as stop, \
-                (VideoWriter(work, scene.name, fps=args.fps) if not args.no_video
-                 else contextlib.nullcontext()) as writer:
-            frames = Frames(writer, vtk, view, scene.solver.l0)
-            if ckpt is not None:
-                frames.resume(ckpt.progress, work, scene.name)
-            simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop)
-    except (SimulationFailure, Interrupted) as err:
+        stepping = True
+        try:
+            with StopOnSignal() as stop, \
+                    (VideoWriter(work, scene.name, fps=args.fps) if not args.no_video
+                     else contextlib.nullcontext()) as writer:
+                frames = Frames(writer, vtk, view, scene.solver.l0)
+                if ckpt is not None:
+                    frames.resume(ckpt.progress, work, scene.name)
+                simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop)
+        except (SimulationFailure, Interrupted) as err:
+            progress.close()
+            write_all_series(work, recorders, series)
+            raise stopped(err, sim, work) from None
+        finally:
+            if vtk is not None:
+                vtk.close()
+        wall = time.perf_counter() - t1
         progress.close()
         write_all_series(work, recorders, series)
-        raise stopped(err, sim, work) from None
-    finally:
-        if vtk is not None:
-            vtk.close()
-    wall = time.perf_counter() - t1
-    progress.close()
-    write_all_series(work, recorders, series)
-    summary = {
-        "scene": scene.name,
-        "source": scene.source,
-        "particles": sim.counts(),
-        "steps": sim.steps,
-        "simulated_time_s": sim.t,
-        "wall_time_s": wall,
-        "build_time_s": build_s,
-        "resumed_from_s": ckpt.t if ckpt else None,
-        "dt_min_s": sim.dt_min,
-        "dt_max_s": sim.dt_max,
-        "steps_reduced_by_limits": sim.reduced_steps,
-        "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
-        "settings": sim.settings(),
-        "arch": args.arch,
-        "threads": args.threads,
-        "stage_profile": sim.profile.as_dict(),
-    }
-    summary.update(report_series(sim, work, series))
-    (work / "summary.json").write_text(json.dumps(summary, indent=2))
-    shutil.rmtree(work / CHECKPOINTS, ignore_errors=True)
-    if target.exists():
-        shutil.rmtree(target)
-    work.rename(target)
+        summary = {
+            "scene": scene.name,
+            "source": scene.source,
+            "particles": sim.counts(),
+            "steps": sim.steps,
+            "simulated_time_s": sim.t,
+            "wall_time_s": wall,
+            "build_time_s": build_s,
+            "resumed_from_s": ckpt.t if ckpt else None,
+            "dt_min_s": sim.dt_min,
+            "dt_max_s": sim.dt_max,
+            "steps_reduced_by_limits": sim.reduced_steps,
+            "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
+            "settings": sim.settings(),
+            "arch": args.arch,
+            "threads": args.threads,
+            "stage_profile": sim.profile.as_dict(),
+        }
+        summary.update(report_series(sim, work, series))
+        (work / "summary.json").write_text(json.dumps(summary, indent=2))
+        shutil.rmtree(work / CHECKPOINTS, ignore_errors=True)
+        if target.exists():
+            shutil.rmtree(target)
+        work.rename(target)
+    except BaseException:
+        # A fresh run refused before its first step leaves nothing behind; once it steps (or
+        # when it resumes) its folder stays for --resume.
+        if ckpt is None and not stepping:
+            shutil.rmtree(work, ignore_errors=True)
+        raise
     return target, summary
+
+
+def initial_series(sim, recorders):
+    snap = sim.particles.snapshot()
+    return {r.name: [r.sample(0.0, snap)] for r in recorders}
 
 
 def write_all_series(folder, recorders, series):
