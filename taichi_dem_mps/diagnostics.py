@@ -119,15 +119,18 @@ class WaveGauges:
 
 
 class Slide:
-    """The slide (sediment fluid and clasts): its foremost x, the mean downslope velocity of its
-    front, how many particles are under the still-water level, and at the first sample with any
-    (the entry) the front velocity, thickness and mass that Heller & Hager's estimate needs.
+    """The slide (sediment fluid and clasts) at each sample: its foremost x, and over its front
+    (the particles within FRONT of the foremost, along the slope) the mean downslope velocity
+    and the thickness normal to the bed, twice the mean height of their centres above it (exact
+    for a uniform layer; one particle thrown up moves it by a fraction of its height only); and
+    how many particles are under the still-water level. ``entry`` reads the slide at the first
+    sample with any under it, as Heller & Hager's estimate needs.
 
     Slope coordinates for a bed rising to -x from the toe (0, 0) at angle a: position along the
     downslope direction d = (cos a, -sin a), height above the bed n = x sin a + y cos a."""
 
     name = "slide"
-    header = ("t", "front_x", "front_speed", "submerged")
+    header = ("t", "front_x", "front_speed", "front_thickness", "submerged")
     FRONT = 0.1  # m along the slope: the slide's front, over which velocity and thickness are taken
 
     def __init__(self, sim, cfg):
@@ -138,32 +141,27 @@ class Slide:
         self.down = np.array([math.cos(a), -math.sin(a)])
         self.normal = np.array([math.sin(a), math.cos(a)])
         self.solid = np.isin(lay.kind, (SEDIMENT, BODY))
-        self.entry = None
-
-    def front_window(self, x):
-        along = x @ self.down
-        return along >= along.max() - self.FRONT
+        rho = np.array([m.density for m in lay.materials])[lay.material[self.solid]]
+        self.mass = float(rho.sum() * self.l0 ** 2)
+        self.volume = float(self.solid.sum() * self.l0 ** 2)
 
     def sample(self, t, snap):
         x, v = snap["x"][self.solid], snap["v"][self.solid]
-        front = self.front_window(x)
+        along = x @ self.down
+        front = along >= along.max() - self.FRONT
         speed = float((v[front] @ self.down).mean())
+        thickness = float(2.0 * (x[front] @ self.normal).mean())
         submerged = int((x[:, 1] < self.level).sum())
-        if submerged and self.entry is None:
-            self.entry = self.at_entry(t, x, front, snap["rho"][self.solid], speed)
-        return (t, float(x[:, 0].max()), speed, submerged)
+        return (t, float(x[:, 0].max()), speed, thickness, submerged)
 
-    def at_entry(self, t, x, front, rho, speed):
-        """Slide figures at entry, over its front (the particles within FRONT of the foremost,
-        along the slope): mean downslope velocity (m/s); thickness normal to the bed, twice the
-        mean height of their centres above it (exact for a uniform layer, and one particle
-        thrown up moves it by a fraction of its height only); mass and volume per unit width of
-        the whole slide."""
-        height = x[front] @ self.normal
-        return {"time_s": t, "front_velocity_m_s": speed,
-                "thickness_m": float(2.0 * height.mean()),
-                "mass_kg_per_m": float(rho.sum() * self.l0 ** 2),
-                "volume_m2": float(len(x) * self.l0 ** 2)}
+    def entry(self, rows):
+        """Slide figures at the first sample with a particle under the still-water level (None
+        if it never enters): front velocity (m/s), thickness (m), mass (kg/m), volume (m^2)."""
+        for t, _, speed, thickness, submerged in rows:
+            if submerged:
+                return {"time_s": t, "front_velocity_m_s": speed, "thickness_m": thickness,
+                        "mass_kg_per_m": self.mass, "volume_m2": self.volume}
+        return None
 
 
 def first_crest(t, eta):

@@ -3,27 +3,33 @@
 Build the simulation from the scene file, step it to the end, record its series at the output
 interval, render frames sampled in simulated time, and write everything into the output
 folder (default ``renders/NAME/``): summary.json, one CSV and plot per series, NAME.mp4/.gif.
-Outputs are written to a temporary folder beside the target and moved into place at the end,
-so a failed run leaves nothing half-written.
+Outputs are written to ``.NAME.partial/`` beside the target and moved into place at the end, so
+a finished run is never half-written. A run that stops early (a failure, SIGINT or SIGTERM)
+leaves that folder with its readable partial outputs and its checkpoints (``checkpoints/``),
+from which ``--resume`` continues.
 """
 
 import argparse
+import contextlib
 import csv
 import json
 import math
+import os
+import shlex
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, load_scene
+from .config import MAX_RECORDS, ConfigError, check_run_size, load_scene
 from .failures import SimulationFailure
+from .interrupts import Interrupted, StopOnSignal
 
 REPO_RENDERS = Path(__file__).resolve().parent.parent / "renders"
+CHECKPOINTS = "checkpoints"  # subfolder of the partial folder
 
 
 def parse_args(argv):
@@ -42,7 +48,12 @@ def parse_args(argv):
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
     ap.add_argument("--vtk", action="store_true",
                     help="also write ParaView particle files (vtk/NAME_*.vtu and NAME.vtu.series) at the frame times")
-    ap.add_argument("--force", action="store_true", help="replace an existing output folder")
+    ap.add_argument("--checkpoint-every", type=float, metavar="S",
+                    help="write a checkpoint every S simulated seconds (overrides output.checkpoint_interval)")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the unfinished run in .NAME.partial/ from its newest checkpoint")
+    ap.add_argument("--force", action="store_true",
+                    help="replace an existing output folder (and start over from an unfinished run)")
     ap.add_argument("--cache", type=Path, help="folder of cached packings (default renders/.cache)")
     ap.add_argument("--final-state", action="store_true",
                     help="also write final_state.npz: every particle's x, v, p, kind, body at the end and x0 at t = 0")
@@ -74,7 +85,13 @@ def apply_overrides(scene, args):
         scene = scene.with_solver(**changes)
     if positive(args.duration, "--duration") is not None:
         scene = replace(scene, duration=args.duration)
+    if positive(args.checkpoint_every, "--checkpoint-every") is not None:
+        scene = replace(scene, output=replace(scene.output, checkpoint_interval=args.checkpoint_every))
     positive(args.fps, "--fps")
+    if (args.vtk or not args.no_video) and scene.duration * args.fps > MAX_RECORDS:
+        raise ConfigError(f"--fps: {args.fps:g} frames/s over {scene.duration:g} s makes more than "
+                          f"{MAX_RECORDS:,} frames")
+    check_run_size(scene)
     if args.threads is not None and args.threads < 1:
         raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
     return scene
@@ -83,8 +100,11 @@ def apply_overrides(scene, args):
 class Progress:
     """One self-rewriting line on a terminal: simulated time, steps per second, ETA."""
 
-    def __init__(self, total, enabled):
+    def __init__(self, total, enabled, t_start=0.0, steps_start=0):
         self.total = total
+        # where the run (or its resumed part) began, so rates count only this process's work
+        self.t_start = t_start
+        self.steps_start = steps_start
         self.enabled = enabled and sys.stderr.isatty()
         self.start = time.perf_counter()
         self.last = 0.0
@@ -95,8 +115,9 @@ class Progress:
             return
         self.last = now
         elapsed = now - self.start
-        eta = elapsed * (self.total - t) / t if t > 0 else float("nan")
-        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {steps / elapsed:7.1f} steps/s  "
+        done = t - self.t_start
+        eta = elapsed * (self.total - t) / done if done > 0 else float("nan")
+        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
                          f"ETA {eta:6.1f} s ")
         sys.stderr.flush()
 
@@ -113,34 +134,70 @@ def output_times(duration, interval):
     return times
 
 
-def simulate(sim, recorders, frames, duration, interval, progress, snapshots=None):
-    """Step to the end, sampling every recorder at each output time, rendering frames and
-    snapshots at theirs (at the first step that reaches the time: steps are not shortened to
-    land on it); returns the series {name: rows}."""
+class Schedule:
+    """The simulated times at which a run samples its recorders, renders frames and writes
+    checkpoints, and how many of each are done (a checkpoint stores ``done``; a resume continues
+    from it). A time is due at the first step that reaches it: steps are not shortened to land
+    on it."""
+
+    def __init__(self, sim, duration, interval, frame_times, checkpoint_interval, done=None,
+                 snapshot_times=()):
+        self.sim = sim
+        checkpoints = output_times(duration, checkpoint_interval) if checkpoint_interval else []
+        self.times = {
+            "samples": output_times(duration, interval),
+            "frames": list(frame_times),
+            "snapshots": [t for t in snapshot_times if t <= duration + 1e-9],
+            # none at the end: the finished run is then written out instead
+            "checkpoints": [t for t in checkpoints if t < duration - 1e-12],
+        }
+        self.done = {name: 0 for name in self.times}
+        self.done.update(done or {})
+
+    def due(self, name):
+        k = self.done[name]
+        times = self.times[name]
+        return k < len(times) and times[k] <= self.sim.t + 1e-9 * self.sim.scene.solver.dt
+
+    def pass_due(self, name):
+        """True if a time of ``name`` is due; marks every due one done."""
+        return bool(self.passed(name))
+
+    def passed(self, name):
+        """The times of ``name`` due now, marked done."""
+        start = self.done[name]
+        while self.due(name):
+            self.done[name] += 1
+        return self.times[name][start:self.done[name]]
+
+    def outputs_pending(self):
+        return any(self.done[n] < len(self.times[n]) for n in ("samples", "frames", "snapshots"))
+
+    def next_time(self):
+        return min(times[self.done[n]] for n, times in self.times.items() if self.done[n] < len(times))
+
+
+def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop, snapshots):
+    """Step to the end, appending every recorder's sample to ``series`` {name: rows} at each
+    output time, rendering frames and snapshots and writing checkpoints at theirs. A stop asked
+    for (``stop()``, by a signal) ends the run after the step in progress, with a checkpoint."""
     snap = sim.particles.snapshot()
-    series = {r.name: [r.sample(0.0, snap)] for r in recorders}
-
-    def record(t, snap):
-        for r in recorders:
-            series[r.name].append(r.sample(t, snap))
-
-    queues = [(output_times(duration, interval), record)]
-    if frames:
-        queues.append((list(frames.times), frames.render))
-    if snapshots:
-        queues.append((list(snapshots.times), snapshots.write))
-    while any(q for q, _ in queues):
-        for queue, action in queues:
-            if queue and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt:
-                action(sim.t, snap)
-                while queue and queue[0] <= sim.t + 1e-9 * sim.scene.solver.dt:
-                    queue.pop(0)
-        pending = [q[0] for q, _ in queues if q]
-        if pending:
-            sim.advance_to(min(pending))
-            snap = sim.particles.snapshot()
+    while True:
+        if schedule.pass_due("frames"):
+            frames.render(sim.t, snap)
+        for t_asked in schedule.passed("snapshots"):
+            snapshots.write(t_asked, sim.t, snap)
+        if schedule.pass_due("samples"):
+            for r in recorders:
+                series[r.name].append(r.sample(sim.t, snap))
+        if not schedule.outputs_pending():
+            return
+        if schedule.pass_due("checkpoints") or stop():
+            save_checkpoint(series, {"done": schedule.done, **frames.state()})
+        stop.raise_if_asked()
+        sim.advance_to(schedule.next_time(), stop)
+        snap = sim.particles.snapshot()
         progress.update(sim.t, sim.steps)
-    return series
 
 
 def frame_size(view, width=960):
@@ -156,10 +213,9 @@ def frame_size(view, width=960):
 class Frames:
     """Outputs sampled in simulated time at the frame rate: video frames and/or VTK files."""
 
-    def __init__(self, writer, vtk, times, view, l0, gauges=()):
+    def __init__(self, writer, vtk, view, l0, gauges=()):
         self.writer = writer
         self.vtk = vtk
-        self.times = times
         self.view = view
         self.l0 = l0
         self.gauges = gauges
@@ -172,27 +228,49 @@ class Frames:
         if self.vtk is not None:
             self.vtk.write(t, snap)
 
+    def state(self):
+        return {"video_frames": self.writer.n_frames if self.writer is not None else 0,
+                "vtk_files": list(self.vtk.files) if self.vtk is not None else []}
+
+    def resume(self, state, folder, name):
+        """Carry on from a checkpoint's ``state``: the video frames written up to it go into the
+        new video first (the interrupted MP4 is moved aside while it is read, so a resume that
+        is itself interrupted finds it again), and the VTK index keeps its files."""
+        if self.vtk is not None:
+            self.vtk.files = list(state["vtk_files"])
+        if self.writer is None or not state["video_frames"]:
+            return
+        old, aside = folder / f"{name}.mp4", folder / f"{name}.interrupted.mp4"
+        try:
+            if not aside.exists():
+                os.replace(old, aside)
+            self.writer.replay(aside, state["video_frames"])
+        except (OSError, RuntimeError, ValueError) as err:
+            raise ConfigError(f"--resume: cannot carry the partial video over ({err}); "
+                              f"start over with --force") from None
+        aside.unlink()
+
+
+def snapshot_name(t):
+    return f"snapshot_{t:.2f}s.png"
+
 
 class Snapshots:
     """PNG pictures of the scene at the times the scene file asks for (``output.snapshots``),
-    named ``snapshot_<t>s.png``."""
+    named by the time asked for, stamped with the time of the step that reached it."""
 
-    def __init__(self, folder, times, view, l0, gauges=()):
+    def __init__(self, folder, view, l0, gauges=()):
         self.folder = folder
-        self.times = times
         self.view = view
         self.l0 = l0
         self.gauges = gauges
-        self.written = []
 
-    def write(self, t, snap):
+    def write(self, t_asked, t, snap):
         import imageio.v3 as iio
         from .render import render_frame
         frame = render_frame(snap, self.view, t=t, size=frame_size(self.view, 1600), l0=self.l0,
                              gauges=self.gauges)
-        path = self.folder / f"snapshot_{t:.2f}s.png"
-        iio.imwrite(path, frame)
-        self.written.append((t, path.name))
+        iio.imwrite(self.folder / snapshot_name(t_asked), frame)
 
 
 def write_series(folder, recorder, rows):
@@ -228,14 +306,14 @@ def report_landslide(sim, folder, series, recorders):
         rec = next(r for r in recorders if r.name == "slide")
         snap = sim.particles.snapshot()
         report["deposit"] = deposit(snap, rec.solid)
-        report["entry"] = rec.entry
-        if rec.entry is not None and "gauges" in report:
+        entry = report["entry"] = rec.entry(series["slide"])
+        if entry is not None and "gauges" in report:
             h = out.slide.level
             toe_to_shore = h / math.tan(math.radians(out.slide.slope))
             estimates = {}
             for xg, name in zip(out.gauges.x, report["gauges"]):
                 H, P, H_M, x_M = heller_hager_wave_height(
-                    rec.entry["front_velocity_m_s"], rec.entry["thickness_m"], rec.entry["mass_kg_per_m"],
+                    entry["front_velocity_m_s"], entry["thickness_m"], entry["mass_kg_per_m"],
                     h, out.slide.slope, xg + toe_to_shore)
                 estimates[name] = {"wave_height_m": H, "impulse_product": P, "max_height_m": H_M,
                                    "max_height_distance_m": x_M,
@@ -306,8 +384,66 @@ def start_from_packing(scene, args):
     return result
 
 
+def partial_folder(target):
+    """Where a run writes until it has finished: beside the target, hidden, under a name that a
+    later ``--resume`` of the same target finds."""
+    return target.parent / f".{target.name}.partial"
+
+
+def run_settings(args):
+    """The options besides the scene that shape a run's outputs: a resume must use the same."""
+    return {"fps": args.fps, "video": not args.no_video, "vtk": args.vtk}
+
+
+def prepare_work_folder(work, args, description):
+    """Make the folder a fresh run writes into, or find the checkpoint a resumed one continues
+    from (returned; None for a fresh run). An unfinished run's folder that holds a checkpoint
+    is replaced only with --force; one without a checkpoint holds nothing to resume."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if args.resume:
+        if saved is None:
+            raise ConfigError(f"--resume: no checkpoint in {work / CHECKPOINTS} to continue from")
+        ckpt = Checkpoint(saved)
+        ckpt.check_matches(description)
+        return ckpt
+    if saved is not None and not args.force:
+        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
+                          f"pass --resume to continue it or --force to start over")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    return None
+
+
+class Stopped(Exception):
+    """A run that ended early, leaving its partial outputs (and checkpoints) in its work folder."""
+
+    def __init__(self, message, exit_code, resumable):
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.resumable = resumable
+
+
+def stopped(err, sim, work):
+    """The Stopped report for a failure or an interruption: what happened, where the partial
+    run lies and which checkpoint it can go on from."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if saved is None:
+        where = (f"partial outputs in {work}; no checkpoint was written (set "
+                 f"output.checkpoint_interval or --checkpoint-every to keep some)")
+    else:
+        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
+    if isinstance(err, Interrupted):
+        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+    # The same scene would fail the same way: no resume hint, the checkpoint is for inspection.
+    return Stopped(f"simulation stopped: {err}\n{where}", 3, False)
+
+
 def run(args):
     # Taichi is imported only here, after the scene has been read: a bad scene is refused at once.
+    from .checkpoint import describe, save
     from .diagnostics import recorders_for
     from .solver import Simulation
     from .video import VideoWriter, frame_times
@@ -317,41 +453,57 @@ def run(args):
     if target.exists() and not args.force:
         raise ConfigError(f"--out: {target} already exists; pass --force to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{scene.name}-", dir=target.parent))
+    work = partial_folder(target)
+    description = describe(scene, run_settings(args))
+    ckpt = prepare_work_folder(work, args, description)
+    stepping = False
     try:
         t0 = time.perf_counter()
         packing = start_from_packing(scene, args)
         sim = Simulation(scene, arch=args.arch, threads=args.threads,
                          layout=packing.layout if packing else None)
+        if ckpt is not None:
+            ckpt.restore(sim)
         build_s = time.perf_counter() - t0
         recorders = recorders_for(sim)
-        progress = Progress(scene.duration, not args.quiet)
+        progress = Progress(scene.duration, not args.quiet, sim.t, sim.steps)
         t1 = time.perf_counter()
         view = ((sim.layout.lower[0], sim.layout.upper[0]), (sim.layout.lower[1], sim.layout.upper[1]))
         gauges = scene.output.gauges.x if scene.output.gauges else ()
+        snapshots = Snapshots(work, view, scene.solver.l0, gauges)
         vtk = None
         if args.vtk:
             from .vtk import VTKSeries
-            (work / "vtk").mkdir()
+            (work / "vtk").mkdir(exist_ok=True)
             vtk = VTKSeries(work / "vtk", scene.name)
-        times = list(frame_times(scene.duration, args.fps))
-        shots = [t for t in scene.output.snapshots if t <= scene.duration + 1e-9]
-        snapshots = Snapshots(work, shots, view, scene.solver.l0, gauges)
-        if args.no_video:
-            frames = Frames(None, vtk, times, view, scene.solver.l0) if vtk else None
-            series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress,
-                              snapshots)
-        else:
-            with VideoWriter(work, scene.name, fps=args.fps) as writer:
-                frames = Frames(writer, vtk, times, view, scene.solver.l0, gauges)
-                series = simulate(sim, recorders, frames, scene.duration, scene.output.interval, progress,
-                                  snapshots)
-        if vtk is not None:
-            vtk.close()
+        times = frame_times(scene.duration, args.fps) if args.vtk or not args.no_video else []
+        schedule = Schedule(sim, scene.duration, scene.output.interval, times,
+                            scene.output.checkpoint_interval, ckpt.progress["done"] if ckpt else None,
+                            scene.output.snapshots)
+        series = initial_series(sim, recorders) if ckpt is None else ckpt.series()
+
+        def save_checkpoint(series, state):
+            save(work / CHECKPOINTS, sim, description, series, state)
+
+        stepping = True
+        try:
+            with StopOnSignal() as stop, \
+                    (VideoWriter(work, scene.name, fps=args.fps) if not args.no_video
+                     else contextlib.nullcontext()) as writer:
+                frames = Frames(writer, vtk, view, scene.solver.l0, gauges)
+                if ckpt is not None:
+                    frames.resume(ckpt.progress, work, scene.name)
+                simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop, snapshots)
+        except (SimulationFailure, Interrupted) as err:
+            progress.close()
+            write_all_series(work, recorders, series)
+            raise stopped(err, sim, work) from None
+        finally:
+            if vtk is not None:
+                vtk.close()
         wall = time.perf_counter() - t1
         progress.close()
-        for r in recorders:
-            write_series(work, r, series[r.name])
+        write_all_series(work, recorders, series)
         if args.final_state:
             snap = sim.particles.snapshot()
             np.savez(work / "final_state.npz", x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
@@ -364,6 +516,7 @@ def run(args):
             "simulated_time_s": sim.t,
             "wall_time_s": wall,
             "build_time_s": build_s,
+            "resumed_from_s": ckpt.t if ckpt else None,
             "dt_min_s": sim.dt_min,
             "dt_max_s": sim.dt_max,
             "steps_reduced_by_limits": sim.reduced_steps,
@@ -377,32 +530,55 @@ def run(args):
             summary["packing"] = {"cache_key": packing.key, "reused": packing.reused,
                                   "settle_time_s": packing.time, "steps": packing.steps,
                                   "rms_solid_speed_m_s": packing.rms_speed}
-        if snapshots.written:
-            summary["snapshots"] = [{"t_s": t, "file": name} for t, name in snapshots.written]
         summary.update(report_series(sim, work, series, recorders))
         entry = summary.get("entry")
-        for shot in summary.get("snapshots", []):
-            shot["t_after_entry_s"] = shot["t_s"] - entry["time_s"] if entry else None
+        shots = schedule.times["snapshots"][:schedule.done["snapshots"]]
+        if shots:
+            summary["snapshots"] = [{"t_s": t, "file": snapshot_name(t),
+                                     "t_after_entry_s": t - entry["time_s"] if entry else None} for t in shots]
         (work / "summary.json").write_text(json.dumps(summary, indent=2))
+        shutil.rmtree(work / CHECKPOINTS, ignore_errors=True)
         if target.exists():
             shutil.rmtree(target)
         work.rename(target)
     except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
+        # A fresh run refused before its first step leaves nothing behind; once it steps (or
+        # when it resumes) its folder stays for --resume.
+        if ckpt is None and not stepping:
+            shutil.rmtree(work, ignore_errors=True)
         raise
     return target, summary
 
 
+def initial_series(sim, recorders):
+    snap = sim.particles.snapshot()
+    return {r.name: [r.sample(0.0, snap)] for r in recorders}
+
+
+def write_all_series(folder, recorders, series):
+    for r in recorders:
+        write_series(folder, r, series[r.name])
+
+
+def resume_command(argv):
+    """The command line that continues an interrupted run."""
+    return shlex.join([sys.executable, "-m", "taichi_dem_mps.scene",
+                       *(a for a in argv if a != "--resume"), "--resume"])
+
+
 def main(argv=None):
-    args = parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
     try:
         target, summary = run(args)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except SimulationFailure as err:
-        print(f"simulation stopped: {err}", file=sys.stderr)
-        return 3
+    except Stopped as err:
+        print(err, file=sys.stderr)
+        if err.resumable:
+            print(f"resume with: {resume_command(argv)}", file=sys.stderr)
+        return err.exit_code
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
     return 0
