@@ -155,7 +155,7 @@ class DEMContacts:
     per substep; both give bit-identical results).
 
     Methods: ``run(dt_mps)`` (one stage), ``reset()`` (forget all contacts, e.g. after loading a
-    saved state).
+    saved state), ``set_friction(mu_f)``. ``substeps`` may be changed between stages.
 
     Fields: ``active`` (DEM particle ids: body members in body order, then sediment particles),
     per (active particle, slot): ``partner``, ``spring_s`` (e_s, N), ``bonded``; ``n_candidates``;
@@ -181,7 +181,8 @@ class DEMContacts:
         self.l0 = float(l0)
         self.k_n, self.k_s = float(k_n), float(k_s)
         self.eta_n, self.eta_s = float(eta_n), float(eta_s)
-        self.mu_f = float(mu_f)
+        # a field, not a constant compiled into the kernels, so that set_friction acts at once
+        self.friction = ti.field(particles.real, ())
         self.substeps = int(substeps)
         self.cohesion = bool(cohesion)
         self.sediment = bool(sediment)
@@ -202,7 +203,10 @@ class DEMContacts:
         if n_body_particles and bodies is None:
             raise ValueError("bodies is None but there are BODY particles: pass their RigidBodies")
         self.has_bodies = bodies is not None
-        members = bodies.members.to_numpy()[:bodies.n_members] if self.has_bodies else np.zeros(0, int)
+        # the pool of a RigidBodies with spare slots is in the member slots from the start: its
+        # particles are REMOVED, so they find no partners, until add_body makes them members
+        members = (bodies.members.to_numpy()[:bodies.n_member_slots] if self.has_bodies
+                   else np.zeros(0, int))
         if self.has_bodies and bodies.n_members != n_body_particles:
             raise ValueError("bodies were initialised for other particles: call "
                              "bodies.init_from_particles() after loading")
@@ -249,7 +253,17 @@ class DEMContacts:
         self.carried_omega = ti.field(real, nbf)
         # [0]: candidate pairs this step, [1]: worst slot overflow
         self.counts = ti.field(ti.i32, 2)
+        self.friction[None] = float(mu_f)
         self.reset()
+
+    @property
+    def mu_f(self):
+        return float(self.friction[None])
+
+    def set_friction(self, mu_f):
+        """Coulomb friction coefficient from the next substep on (contact history kept)."""
+        _check("mu_f", mu_f, lambda v: v >= 0, "a finite friction coefficient >= 0")
+        self.friction[None] = float(mu_f)
 
     def reset(self):
         """Forget every contact (springs, bonds) and take the particles' current velocities as
@@ -295,7 +309,7 @@ class DEMContacts:
             strength = self.k_n * COHESION_BREAK * self.l0
         else:
             f_n = ti.max(f_n, 0.0)
-        limit = self.mu_f * ti.max(e_n + strength, 0.0)
+        limit = self.friction[None] * ti.max(e_n + strength, 0.0)
         e_s = spring_s + self.k_s * displacement_s
         f_s = e_s + self.eta_s * slip_rate
         if ti.abs(e_s) > limit:
@@ -387,7 +401,7 @@ class DEMContacts:
     @ti.func
     def place_all(self, remaining):
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.place_body(b, remaining)
         for k in range(self.n_members, self.n_active):
             self.place_grain(k, remaining)
@@ -402,7 +416,7 @@ class DEMContacts:
     @ti.func
     def kick_all(self, dt):
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.kick_body(b, dt)
         for k in range(self.n_members, self.n_active):
             self.kick_grain(k, dt)
@@ -412,7 +426,7 @@ class DEMContacts:
         """Members and grains at the end of the step; bodies commit their contact displacement."""
         self.place_all(0.0)
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.bodies.com[b] = self.com_now[b]
                 self.bodies.angle[b] = wrap_angle(self.bodies.angle[b] + self.dangle[b])
         self.remember_carried()
@@ -423,7 +437,7 @@ class DEMContacts:
             i = self.active[k]
             self.carried_v[i] = self.particles.v[i]
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.carried_omega[b] = self.bodies.omega[b]
 
     # ---------------------------------------------------------------- kernels
@@ -472,7 +486,7 @@ class DEMContacts:
             self.v_start[k] = self.particles.v[i]
             self.dx[k] = ti.Vector([0.0, 0.0])
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.vel_start[b] = self.bodies.vel[b]
                 self.omega_start[b] = self.bodies.omega[b]
                 self.dcom[b] = ti.Vector([0.0, 0.0])
@@ -506,7 +520,7 @@ class DEMContacts:
             self.force[k] = ti.Vector([0.0, 0.0])
             self.spin_torque[k] = 0.0
         if ti.static(self.has_bodies):
-            for b in range(self.n_bodies):
+            for b in range(self.bodies.live[None]):
                 self.bodies.force[b] = ti.Vector([0.0, 0.0])
                 self.bodies.torque[b] = 0.0
         self.remember_carried()

@@ -29,6 +29,13 @@ Choices made here (SPEC 5.6 leaves them open):
   omega, and the members are placed at ``r_g + R(theta) q0``: the shape cannot drift. Angles are
   kept in (-pi, pi] so float32 keeps its resolution on bodies that have spun many turns.
 
+Spare capacity: a RigidBodies can hold ``spare`` body slots beyond the bodies its particles make,
+and ``init_from_particles(pool=...)`` appends a pool of reserved particles (kind REMOVED) to the
+member list. ``add_body`` turns the next pool particles into the next spare body while the run
+goes on (the sandbox's drops): the member list never changes order, only the spare slots'
+``member_start`` moves, so the DEM stage, which holds the pool in its member slots from the start,
+needs no rebuild. Every per-body loop runs over the ``live`` bodies only.
+
 Per-body sums run over a member list sorted by body (one serial loop per body, bodies in
 parallel). No float atomics are involved, so the projection is bit-reproducible whatever the
 thread count (float atomics across threads are not: they add in a different order every run).
@@ -39,7 +46,7 @@ import math
 import numpy as np
 import taichi as ti
 
-from .particles import BODY
+from .particles import BODY, REMOVED
 
 MEMBER_SELF_INERTIA = 1.0 / 6.0  # times m l0^2: the member's own l0 x l0 cell about its centre
 
@@ -74,17 +81,21 @@ class RigidBodies:
     ``vel``, ``omega`` (rad/s, counter-clockwise), ``force`` and ``torque`` accumulators (read by
     ``integrate``; the DEM stage leaves its last substep's contact force there), ``count`` (members),
     ``member_start`` / ``members`` (member particle ids sorted by body: body b owns
-    ``members[member_start[b]:member_start[b+1]]``). Per particle: ``q0``, the reference offset in
-    the body frame (zero for non-members).
+    ``members[member_start[b]:member_start[b+1]]``), ``live`` (bodies in use: ``n_bodies`` at
+    first, growing by ``add_body`` into the ``spare`` slots). Per particle: ``q0``, the reference
+    offset in the body frame (zero for non-members). ``n_bodies`` is the capacity (bodies plus
+    spare slots), ``n_members`` the members in use, ``n_member_slots`` those plus the pool.
     """
 
-    def __init__(self, particles, n_bodies, l0, real):
-        if int(n_bodies) < 1:
-            raise ValueError(f"n_bodies must be >= 1, got {n_bodies!r}")
+    def __init__(self, particles, n_bodies, l0, real, spare=0):
+        if int(n_bodies) < 0 or int(spare) < 0 or int(n_bodies) + int(spare) < 1:
+            raise ValueError(f"need n_bodies >= 1, or spare slots >= 1; got n_bodies={n_bodies!r}, "
+                             f"spare={spare!r}")
         if not (l0 > 0 and math.isfinite(l0)):
             raise ValueError(f"l0 must be a finite length > 0 m, got {l0!r}")
         self.particles = particles
-        self.n_bodies = int(n_bodies)
+        self.n_initial = int(n_bodies)
+        self.n_bodies = int(n_bodies) + int(spare)
         self.l0 = float(l0)
         self.real = real
         nb = self.n_bodies
@@ -103,16 +114,19 @@ class RigidBodies:
         # sized by the particle count so it exists before the members are known
         self.members = ti.field(ti.i32, n)
         self.q0 = ti.Vector.field(2, real, n)
+        self.live = ti.field(ti.i32, ())
         self.n_members = 0
+        self.n_member_slots = 0
 
     # ---------------------------------------------------------------- set-up (numpy, float64)
 
-    def init_from_particles(self):
+    def init_from_particles(self, pool=()):
         """Build every body from the particles' current positions and velocities.
 
         The current positions define the reference shape (angle 0); the velocities are fitted by
         the rigid motion closest to them in the mass-weighted least-squares sense (exact when they
-        already are rigid). Members are then placed rigidly.
+        already are rigid). Members are then placed rigidly. ``pool``: ids of REMOVED particles
+        kept for ``add_body``, in the order they will be used; the spare slots start empty.
         """
         s = self.particles.snapshot()
         kind, body = s["kind"], s["body"]
@@ -122,11 +136,15 @@ class RigidBodies:
             i = int(wrong_kind[0])
             raise ValueError(f"particle {i} has kind {int(kind[i])} and body id {int(body[i])}: "
                              f"exactly the BODY particles must carry a body id >= 0")
+        pool = np.asarray(pool, dtype=np.int64)
+        if pool.size and (kind[pool] != REMOVED).any():
+            raise ValueError("the pool must be REMOVED particles (they become members by add_body)")
         ids = body[is_member]
-        if ids.size and ids.max() >= self.n_bodies:
-            raise ValueError(f"body id {int(ids.max())} out of range 0..{self.n_bodies - 1}")
-        counts = np.bincount(ids, minlength=self.n_bodies)
-        if counts.min() < 2:
+        nb = self.n_initial
+        if ids.size and ids.max() >= nb:
+            raise ValueError(f"body id {int(ids.max())} out of range 0..{nb - 1}")
+        counts = np.bincount(ids, minlength=nb)
+        if nb and counts.min() < 2:
             b = int(np.argmin(counts))
             raise ValueError(f"body {b} has {int(counts[b])} member(s); a rigid body needs at least 2 "
                              f"(a single grain is a sediment particle)")
@@ -135,39 +153,96 @@ class RigidBodies:
         ids = body[members]
         x, v = s["x"][members], s["v"][members]
         m = s["rho"][members] * self.l0 ** 2
-        mass = np.bincount(ids, weights=m, minlength=self.n_bodies)
-        com = np.stack([np.bincount(ids, weights=m * x[:, d], minlength=self.n_bodies)
+        mass = np.bincount(ids, weights=m, minlength=nb)
+        com = np.stack([np.bincount(ids, weights=m * x[:, d], minlength=nb)
                         for d in range(2)], axis=1) / mass[:, None]
-        vel = np.stack([np.bincount(ids, weights=m * v[:, d], minlength=self.n_bodies)
+        vel = np.stack([np.bincount(ids, weights=m * v[:, d], minlength=nb)
                         for d in range(2)], axis=1) / mass[:, None]
         q0 = x - com[ids]
         u = v - vel[ids]
-        inertia_points = np.bincount(ids, weights=m * (q0 ** 2).sum(1), minlength=self.n_bodies)
+        inertia_points = np.bincount(ids, weights=m * (q0 ** 2).sum(1), minlength=nb)
         inertia_cells = np.bincount(ids, weights=m * MEMBER_SELF_INERTIA * self.l0 ** 2,
-                                    minlength=self.n_bodies)
+                                    minlength=nb)
         spin = np.bincount(ids, weights=m * (q0[:, 0] * u[:, 1] - q0[:, 1] * u[:, 0]),
-                           minlength=self.n_bodies)
+                           minlength=nb)
         np_real = np.float64 if self.real == ti.f64 else np.float32
-        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        # spare slots are empty, all starting where the pool does
+        start = np.concatenate([[0], np.cumsum(counts), np.full(self.n_bodies - nb, members.size)])
         members_full = np.full(self.particles.n_particles, -1, np.int32)
         members_full[:members.size] = members
+        members_full[members.size:members.size + pool.size] = pool
         q0_full = np.zeros((self.particles.n_particles, 2))
         q0_full[members] = q0
         self.n_members = int(members.size)
+        self.n_member_slots = int(members.size + pool.size)
         self.members.from_numpy(members_full)
-        self.member_start.from_numpy(start)
-        self.count.from_numpy(counts.astype(np.int32))
+        self.member_start.from_numpy(start.astype(np.int32))
+        spare = self.n_bodies - nb
+        self.count.from_numpy(_padded(counts, spare).astype(np.int32))
         self.q0.from_numpy(q0_full.astype(np_real))
-        self.mass.from_numpy(mass.astype(np_real))
-        self.inertia.from_numpy((inertia_points + inertia_cells).astype(np_real))
-        self.inertia_cells.from_numpy(inertia_cells.astype(np_real))
-        self.com.from_numpy(com.astype(np_real))
-        self.vel.from_numpy(vel.astype(np_real))
-        self.omega.from_numpy((spin / inertia_points).astype(np_real))
+        self.mass.from_numpy(_padded(mass, spare).astype(np_real))
+        self.inertia.from_numpy(_padded(inertia_points + inertia_cells, spare).astype(np_real))
+        self.inertia_cells.from_numpy(_padded(inertia_cells, spare).astype(np_real))
+        self.com.from_numpy(_padded(com, spare).astype(np_real))
+        self.vel.from_numpy(_padded(vel, spare).astype(np_real))
+        self.omega.from_numpy(_padded(spin / inertia_points, spare).astype(np_real))
+        self.live[None] = nb
         self.angle.fill(0)
         self.force.fill(0)
         self.torque.fill(0)
         self.place_members()
+
+    @property
+    def n_live(self):
+        return int(self.live[None])
+
+    def add_body(self, x, v=(0.0, 0.0)):
+        """Make the next ``len(x)`` pool particles a new rigid body at positions x (n, 2), moving
+        at v (m/s) without spin; returns its id. Their rho and mu must already be the clast's
+        material. Raises ValueError when no spare slot or too few pool particles are left."""
+        x = np.asarray(x, dtype=np.float64)
+        b = self.n_live
+        start = int(self.member_start[b])
+        end = start + len(x)
+        if b >= self.n_bodies:
+            raise ValueError(f"all {self.n_bodies - self.n_initial} spare body slots are in use")
+        if len(x) < 2 or end > self.n_member_slots:
+            raise ValueError(f"a body of {len(x)} particles needs at least 2, and the pool has "
+                             f"{self.n_member_slots - start} left")
+        ids = self.members.to_numpy()[start:end]
+        m = self.particles.rho.to_numpy()[ids].astype(np.float64) * self.l0 ** 2
+        mass = m.sum()
+        com = (m[:, None] * x).sum(0) / mass
+        q0 = self.q0.to_numpy()
+        q0[ids] = x - com
+        cells = mass * MEMBER_SELF_INERTIA * self.l0 ** 2
+        starts = self.member_start.to_numpy()
+        starts[b + 1:] = end  # the spare slots after b now start after its members
+        self.member_start.from_numpy(starts)
+        self.q0.from_numpy(q0)
+        self.count[b] = len(ids)
+        self.mass[b] = mass
+        self.inertia_cells[b] = cells
+        self.inertia[b] = (m * ((x - com) ** 2).sum(1)).sum() + cells
+        self.com[b] = com.tolist()
+        self.vel[b] = [float(v[0]), float(v[1])]
+        self.omega[b] = 0.0
+        self.angle[b] = 0.0
+        self.force[b] = [0.0, 0.0]
+        self.torque[b] = 0.0
+        self._enlist(b, start, end)
+        self.n_members += len(ids)
+        self.live[None] = b + 1
+        return b
+
+    @ti.kernel
+    def _enlist(self, b: int, start: int, end: int):
+        for m in range(start, end):
+            i = self.members[m]
+            self.particles.kind[i] = BODY
+            self.particles.body[i] = b
+            self.particles.p[i] = 0.0
+        self.place_at(b, self.com[b], self.angle[b])
 
     # ---------------------------------------------------------------- per-body pieces
 
@@ -196,13 +271,13 @@ class RigidBodies:
 
     @ti.kernel
     def place_members(self):
-        for b in range(self.n_bodies):
+        for b in range(self.live[None]):
             self.place_at(b, self.com[b], self.angle[b])
 
     @ti.kernel
     def project(self):
         """Passively moving solid: rigid motion with the members' momentum, members placed rigidly."""
-        for b in range(self.n_bodies):
+        for b in range(self.live[None]):
             start = self.member_start[b]
             end = self.member_start[b + 1]
             mass = self.mass[b]
@@ -242,7 +317,7 @@ class RigidBodies:
         For motion no MPS step has advected yet; the DEM stage has its own drift (see dem.py).
         The accumulators are left as they are.
         """
-        for b in range(self.n_bodies):
+        for b in range(self.live[None]):
             self.kick(b, dt)
             self.com[b] += self.vel[b] * dt
             self.angle[b] = wrap_angle(self.angle[b] + self.omega[b] * dt)
@@ -257,8 +332,11 @@ class RigidBodies:
         m = s["rho"][members] * self.l0 ** 2
         return ids, m, s["x"][members], s["v"][members]
 
+    def _live(self, field):
+        return field.to_numpy()[:self.n_live].astype(np.float64)
+
     def member_momenta(self):
-        """Per body, from the member particles as they are now (what ``project`` conserves).
+        """Per live body, from the member particles as they are now (what ``project`` conserves).
 
         Returns a dict of float64 arrays: ``momentum`` (n_bodies, 2), ``angular_momentum`` about
         the members' centre of mass (members' orbital part plus the cells' ``I_cells omega``),
@@ -266,14 +344,14 @@ class RigidBodies:
         and ``inertia_now`` (``sum m |q|^2`` of the members as they are).
         """
         ids, m, x, v = self._member_arrays()
-        nb = self.n_bodies
+        nb = self.n_live
         mass = np.bincount(ids, weights=m, minlength=nb)
         p = np.stack([np.bincount(ids, weights=m * v[:, d], minlength=nb) for d in range(2)], 1)
         rg = np.stack([np.bincount(ids, weights=m * x[:, d], minlength=nb) for d in range(2)], 1)
         rg /= mass[:, None]
         q = x - rg[ids]
-        omega = self.omega.to_numpy().astype(np.float64)
-        cells = self.inertia_cells.to_numpy().astype(np.float64)
+        omega = self._live(self.omega)
+        cells = self._live(self.inertia_cells)
         orbital = np.bincount(ids, weights=m * (q[:, 0] * v[:, 1] - q[:, 1] * v[:, 0]), minlength=nb)
         spin = orbital + cells * omega
         ke = np.bincount(ids, weights=0.5 * m * (v ** 2).sum(1), minlength=nb) + 0.5 * cells * omega ** 2
@@ -287,16 +365,21 @@ class RigidBodies:
 
     def body_momenta(self):
         """Per body, from the body state: ``momentum`` M V, ``angular_momentum`` I omega (about the
-        centre of mass), ``kinetic_energy`` M V^2/2 + I omega^2/2 (float64 arrays)."""
-        mass = self.mass.to_numpy().astype(np.float64)
-        inertia = self.inertia.to_numpy().astype(np.float64)
-        vel = self.vel.to_numpy().astype(np.float64)
-        omega = self.omega.to_numpy().astype(np.float64)
+        centre of mass), ``kinetic_energy`` M V^2/2 + I omega^2/2 (float64 arrays, live bodies)."""
+        mass = self._live(self.mass)
+        inertia = self._live(self.inertia)
+        vel = self._live(self.vel)
+        omega = self._live(self.omega)
         return {
             "momentum": mass[:, None] * vel,
             "angular_momentum": inertia * omega,
             "kinetic_energy": 0.5 * mass * (vel ** 2).sum(1) + 0.5 * inertia * omega ** 2,
         }
+
+
+def _padded(per_body, spare):
+    """Per-body values followed by zeros for the spare slots."""
+    return np.concatenate([per_body, np.zeros((spare,) + per_body.shape[1:])])
 
 
 # -------------------------------------------------------------------- shapes on the l0 lattice

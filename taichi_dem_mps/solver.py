@@ -52,11 +52,13 @@ class StageProfile:
 
 
 class Simulation:
-    def __init__(self, scene, arch="cpu", threads=None):
+    def __init__(self, scene, arch="cpu", threads=None, reserve=None):
+        """reserve: a reserve.Reserve to keep room for clasts added during the run (drop_clast)."""
         self.scene = scene
+        self.reserve = reserve
         s = scene.solver
         self.real = runtime.init(arch, s.precision, threads)
-        self.layout = build_layout(scene)
+        self.layout = build_layout(scene) if reserve is None else reserve.extend(build_layout(scene))
         lay = self.layout
         n = len(lay.kind)
         rho, mu = self.material_fields(lay)
@@ -94,12 +96,14 @@ class Simulation:
         scene = self.scene
         d = scene.dem
         has_sediment = bool((self.layout.kind == SEDIMENT).any())
-        if not scene.bodies and not (d.sediment_contacts and has_sediment):
+        if not scene.bodies and self.reserve is None and not (d.sediment_contacts and has_sediment):
             return None, None
         bodies = None
-        if scene.bodies:
-            bodies = RigidBodies(self.particles, len(scene.bodies), scene.solver.l0, self.real)
-            bodies.init_from_particles()
+        if scene.bodies or self.reserve is not None:
+            spare = 0 if self.reserve is None else self.reserve.bodies
+            bodies = RigidBodies(self.particles, len(scene.bodies), scene.solver.l0, self.real, spare)
+            bodies.init_from_particles(
+                () if self.reserve is None else self.reserve.pool(self.particles.n_particles))
         try:
             dem = DEMContacts(self.particles, bodies, self.cells, scene.solver.l0, k_n=d.k_n, k_s=d.k_s,
                               eta_n=ETA_N if d.eta_n is None else d.eta_n,
