@@ -192,17 +192,23 @@ def _layout(view, size, color_by):
     return _Layout(viewport=vp, pad=pad, colorbar_left=colorbar_left)
 
 
+def particle_colors(kind, body):
+    """RGB (N, 3) uint8 of each particle by kind, stones by body id, removed ones the background:
+    the one colour table of every view (frames, videos, the sandbox window)."""
+    colors = np.empty((len(kind), 3), dtype=np.uint8)
+    colors[:] = BACKGROUND
+    for k, rgb in KIND_COLORS.items():
+        colors[kind == k] = rgb
+    is_body = kind == BODY
+    palette = np.array(STONE_PALETTE, dtype=np.uint8)
+    colors[is_body] = palette[body[is_body] % len(STONE_PALETTE)]
+    return colors
+
+
 def _kind_colors(kind, body):
     """Per-particle RGB (N + 1, 3); the extra last row is the background, so that indexing with
     owner == -1 (no particle) yields the background colour."""
-    colors = np.empty((len(kind) + 1, 3), dtype=np.uint8)
-    colors[:] = BACKGROUND
-    for k, rgb in KIND_COLORS.items():
-        colors[:-1][kind == k] = rgb
-    is_body = kind == BODY
-    palette = np.array(STONE_PALETTE, dtype=np.uint8)
-    colors[:-1][is_body] = palette[body[is_body] % len(STONE_PALETTE)]
-    return colors
+    return np.concatenate([particle_colors(kind, body), np.array([BACKGROUND], dtype=np.uint8)])
 
 
 def _scalar_field(snap, color_by, kind, value_range):

@@ -1,0 +1,160 @@
+"""The interactive sandbox, run for real in a GGUI window on a virtual X display (Xvfb), driven
+by tests/sandbox_driver.py through the same methods the window's events call. Each run is a
+subprocess, so a GGUI crash fails a test instead of killing pytest."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from taichi_dem_mps.particles import WATER
+from taichi_dem_mps.render import KIND_COLORS
+from taichi_dem_mps.sandbox import COBBLE, EXIT_NO_WINDOW, GRAVEL, WINDOW_SIZE
+
+REPO = Path(__file__).resolve().parent.parent
+DRIVER = Path(__file__).resolve().parent / "sandbox_driver.py"
+
+
+def sandbox(*args, env, timeout=180):
+    env = {**env, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "taichi_dem_mps.sandbox", *args], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def env_without_display():
+    return {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+
+
+@pytest.fixture(scope="module")
+def display():
+    """A fresh Xvfb on a free display number (it reports the number it took on a pipe)."""
+    if shutil.which("Xvfb") is None:
+        pytest.fail("Xvfb is not installed: apt-get install xvfb (.ci/run does)")
+    read_fd, write_fd = os.pipe()
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1280x1024x24",
+                               "-nolisten", "tcp"], pass_fds=(write_fd,),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    with os.fdopen(read_fd) as pipe:
+        number = pipe.readline().strip()
+    try:
+        assert number.isdigit(), "Xvfb did not start"
+        yield f":{number}"
+    finally:
+        server.terminate()
+        server.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def run(display, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sandbox")
+    result = sandbox("dam_break", "--script", str(DRIVER),
+                     env={**env_without_display(), "DISPLAY": display, "SANDBOX_OUT": str(out)})
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads((out / "record.json").read_text()), out / "screenshot.png"
+
+
+def test_it_plays_for_a_few_hundred_frames(run):
+    record, _ = run
+    assert record["frames"] >= 200
+    start, played = record["start"], record["played"]
+    assert start["t"] == 0 and start["playing"]
+    assert played["steps"] == 60 * 2  # two steps a frame by default
+    assert played["t"] > 0.1
+
+
+def test_a_click_drops_a_clast_where_the_mouse_is(run):
+    record, _ = run
+    played, cobble, gravel = record["played"], record["cobble"], record["gravel"]
+    assert (played["bodies"], cobble["bodies"], gravel["bodies"]) == (0, 1, 2)
+    assert cobble["body_particles"] == COBBLE
+    assert gravel["body_particles"] == COBBLE + GRAVEL
+    assert gravel["removed"] == played["removed"] - COBBLE - GRAVEL
+    assert gravel["water"] == played["water"]  # dropped in the air
+    assert "x = 0.750, y = 0.550 m" in cobble["message"]
+    assert record["panel_click"] == gravel  # a click on the panel drops nothing
+    wall = record["wall_click"]
+    assert "drop refused" in wall["message"] and wall["bodies"] == 2
+    # the cobble falls: 40 frames of 2 ms under gravity, with no floor in reach yet
+    x, y = record["fallen"]["cobble_com"]
+    t_fall = record["fallen"]["t"] - cobble["t"]
+    assert x == pytest.approx(0.75, abs=0.006)
+    assert 0.55 - y == pytest.approx(0.5 * 9.81 * t_fall ** 2, rel=0.05, abs=0.006)
+
+
+def test_pause_holds_time_and_step_takes_one_step(run):
+    record, _ = run
+    paused, still, stepped = record["paused"], record["still_paused"], record["stepped"]
+    assert not paused["playing"]
+    assert (still["t"], still["steps"]) == (paused["t"], paused["steps"])
+    assert stepped["steps"] == still["steps"] + 1
+    assert stepped["t"] == pytest.approx(still["t"] + stepped["dt"], rel=1e-12)
+    assert record["played_with_knobs"]["steps"] == stepped["steps"] + 20 * 2
+
+
+def test_knobs_reach_the_running_simulation_and_survive_reset(run):
+    record, _ = run
+    assert record["knobs"] == {"courant": 0.2, "substeps": 50, "tolerance": 1e-5, "mu_f": 0.3}
+    assert record["knobs_after_reset"] == {"substeps": 50, "mu_f": 0.3}
+
+
+def test_reset_and_scene_switch_rebuild_the_scene(run):
+    record, _ = run
+    start, reset, again = record["start"], record["reset"], record["played_after_reset"]
+    assert (reset["t"], reset["steps"], reset["bodies"]) == (0, 0, 0)
+    assert reset["water"] == start["water"] and reset["removed"] == start["removed"]
+    assert again["steps"] == 30 * 2
+    switched, later = record["switched"], record["switched_played"]
+    assert switched["scene"] == "drop_test" and switched["t"] == 0
+    assert (switched["water"], switched["bodies"], switched["body_particles"]) == (0, 1, COBBLE)
+    assert later["steps"] == 60 * 2
+
+
+def test_gauge_trace_follows_the_surge(run):
+    record, _ = run
+    t, y = np.array(record["trace"], dtype=float).T
+    assert len(t) > 100 and np.all(np.diff(t) > 0)
+    assert record["gauge_x"] == pytest.approx(0.5)
+    # at x = 0.5 m the tank is dry until the surge front arrives (~0.3 s), then shallow
+    wet = np.isfinite(y)
+    assert not wet[0] and wet[-1]
+    assert np.all((y[wet] > 0.0) & (y[wet] < 0.5))
+
+
+def test_screenshot_shows_the_window_with_water_in_it(run):
+    _, path = run
+    image = np.asarray(Image.open(path).convert("RGB"))
+    assert image.shape == (WINDOW_SIZE[1], WINDOW_SIZE[0], 3)
+    assert image.std() > 20  # not blank
+    water = np.all(image == KIND_COLORS[WATER], axis=-1)
+    assert water.sum() > 2000  # ~1250 water discs several pixels across
+
+
+def test_without_a_display_it_says_how_to_get_one():
+    result = sandbox("dam_break", env=env_without_display(), timeout=60)
+    assert result.returncode == EXIT_NO_WINDOW
+    assert "DISPLAY is not set" in result.stderr
+    assert "xvfb-run -a python -m taichi_dem_mps.sandbox dam_break" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_with_a_dead_display_it_says_so():
+    result = sandbox(env={**env_without_display(), "DISPLAY": ":4711"}, timeout=60)
+    assert result.returncode == EXIT_NO_WINDOW
+    assert "':4711' does not answer" in result.stderr and "xvfb-run" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_without_vulkan_it_says_how_to_get_it(display):
+    nowhere = "/nonexistent/icd.json"  # the Vulkan loader finds no driver
+    result = sandbox(env={**env_without_display(), "DISPLAY": display, "VK_ICD_FILENAMES": nowhere,
+                          "VK_DRIVER_FILES": nowhere}, timeout=60)
+    assert result.returncode == EXIT_NO_WINDOW
+    assert "apt-get install mesa-vulkan-drivers" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
