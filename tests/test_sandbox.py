@@ -21,9 +21,10 @@ REPO = Path(__file__).resolve().parent.parent
 DRIVER = Path(__file__).resolve().parent / "sandbox_driver.py"
 
 
-def sandbox(*args, env, timeout=180):
+def sandbox(*args, env, cwd, timeout=180):
+    """Run the sandbox in cwd (imgui writes its imgui.ini there)."""
     env = {**env, "PYTHONPATH": str(REPO)}
-    return subprocess.run([sys.executable, "-m", "taichi_dem_mps.sandbox", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "taichi_dem_mps.sandbox", *args], cwd=cwd,
                           env=env, capture_output=True, text=True, timeout=timeout)
 
 
@@ -54,7 +55,7 @@ def display():
 @pytest.fixture(scope="module")
 def run(display, tmp_path_factory):
     out = tmp_path_factory.mktemp("sandbox")
-    result = sandbox("dam_break", "--script", str(DRIVER),
+    result = sandbox("dam_break", "--script", str(DRIVER), cwd=out,
                      env={**env_without_display(), "DISPLAY": display, "SANDBOX_OUT": str(out)})
     assert result.returncode == 0, result.stderr[-3000:]
     return json.loads((out / "record.json").read_text()), out / "screenshot.png"
@@ -136,25 +137,25 @@ def test_screenshot_shows_the_window_with_water_in_it(run):
     assert water.sum() > 2000  # ~1250 water discs several pixels across
 
 
-def test_without_a_display_it_says_how_to_get_one():
-    result = sandbox("dam_break", env=env_without_display(), timeout=60)
+def test_without_a_display_it_says_how_to_get_one(tmp_path):
+    result = sandbox("dam_break", env=env_without_display(), cwd=tmp_path, timeout=60)
     assert result.returncode == EXIT_NO_WINDOW
     assert "DISPLAY is not set" in result.stderr
     assert "xvfb-run -a python -m taichi_dem_mps.sandbox dam_break" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
 
 
-def test_with_a_dead_display_it_says_so():
-    result = sandbox(env={**env_without_display(), "DISPLAY": ":4711"}, timeout=60)
+def test_with_a_dead_display_it_says_so(tmp_path):
+    result = sandbox(env={**env_without_display(), "DISPLAY": ":4711"}, cwd=tmp_path, timeout=60)
     assert result.returncode == EXIT_NO_WINDOW
     assert "':4711' does not answer" in result.stderr and "xvfb-run" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
 
 
-def test_without_vulkan_it_says_how_to_get_it(display):
+def test_without_vulkan_it_says_how_to_get_it(display, tmp_path):
     nowhere = "/nonexistent/icd.json"  # the Vulkan loader finds no driver
     result = sandbox(env={**env_without_display(), "DISPLAY": display, "VK_ICD_FILENAMES": nowhere,
-                          "VK_DRIVER_FILES": nowhere}, timeout=60)
+                          "VK_DRIVER_FILES": nowhere}, cwd=tmp_path, timeout=60)
     assert result.returncode == EXIT_NO_WINDOW
     assert "apt-get install mesa-vulkan-drivers" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
