@@ -13,9 +13,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from taichi_dem_mps.particles import WATER
+from taichi_dem_mps.config import scene_from_dict
+from taichi_dem_mps.particles import SEDIMENT, WATER
 from taichi_dem_mps.render import KIND_COLORS
-from taichi_dem_mps.sandbox import COBBLE, EXIT_NO_WINDOW, GRAVEL, WINDOW_SIZE
+from taichi_dem_mps.reserve import Reserve
+from taichi_dem_mps.sandbox import (COBBLE, EXIT_NO_WINDOW, GRAVEL, WINDOW_SIZE, Knobs, ViewMap,
+                                    apply_knobs, surface_elevation)
+from taichi_dem_mps.solver import Simulation
+
+from conftest import scene_dict
 
 REPO = Path(__file__).resolve().parent.parent
 DRIVER = Path(__file__).resolve().parent / "sandbox_driver.py"
@@ -159,3 +165,44 @@ def test_without_vulkan_it_says_how_to_get_it(display, tmp_path):
     assert result.returncode == EXIT_NO_WINDOW
     assert "apt-get install mesa-vulkan-drivers" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_knobs_act_on_a_running_simulation():
+    """No window needed: the knobs' effect on a simulation, sediment viscosity included (no
+    shipped scene has sediment fluid yet)."""
+    data = scene_dict()
+    data["materials"]["mud"] = {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}
+    data["fluids"] = [{"material": "water", "box": [[0.0, 0.1], [0.4, 0.3]]},
+                      {"material": "mud", "box": [[0.0, 0.0], [0.4, 0.1]]}]
+    scene = scene_from_dict(data)
+    sim = Simulation(scene, reserve=Reserve(bodies=1, particles=12))
+    assert Knobs.of(scene) == Knobs(0.0, 100, 1e-4, 1e-6, 0.5)
+    apply_knobs(sim, Knobs(courant=0.3, dem_substeps=20, pressure_tolerance=1e-6,
+                           sediment_viscosity=1e-3, mu_f=0.1))
+    assert (sim.scene.solver.courant, sim.pressure.tolerance) == (0.3, 1e-6)
+    assert (sim.dem.substeps, sim.dem.mu_f) == (20, pytest.approx(0.1))
+    kind, mu = sim.particles.kind.to_numpy(), sim.particles.mu.to_numpy()
+    assert np.allclose(mu[kind == SEDIMENT], 2650.0 * 1e-3)
+    assert np.allclose(mu[kind == WATER], 1000.0 * 1e-6)
+    limit, why = sim.step_limit(0.0)
+    assert why == "explicit viscous limit" and limit == pytest.approx(sim.constants.lam / (8 * 1e-3))
+    sim.step()
+    assert sim.dt[None] <= limit
+
+
+def test_window_and_world_coordinates_round_trip():
+    view = ViewMap.fit((-0.1, -0.1), (1.1, 0.8), (0.01, 0.30, 0.73, 0.99), WINDOW_SIZE)
+    uv = view.to_window((0.75, 0.55))
+    assert view.contains(uv) and np.allclose(view.to_world(uv), (0.75, 0.55))
+    assert not view.contains((0.9, 0.5))  # the control panel
+    corners = view.to_window([(-0.1, -0.1), (1.1, 0.8)])
+    px = (corners[1] - corners[0]) * WINDOW_SIZE
+    assert px[0] / px[1] == pytest.approx(1.2 / 0.9)  # the tank keeps its shape
+
+
+def test_surface_elevation_is_the_top_of_the_water_column():
+    l0 = 0.01
+    x = np.array([[0.495, 0.005], [0.495, 0.015], [0.505, 0.025], [0.52, 0.2], [0.5, 0.3]])
+    kind = np.array([WATER, WATER, WATER, WATER, SEDIMENT])
+    assert surface_elevation(x, kind, 0.5, l0) == pytest.approx(0.03)
+    assert np.isnan(surface_elevation(x, kind, 0.8, l0))
