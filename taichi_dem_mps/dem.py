@@ -157,7 +157,8 @@ class DEMContacts:
     Methods: ``run(dt_mps)`` (one stage), ``reset()`` (forget all contacts, e.g. after loading a
     saved state), ``set_friction(mu_f)``. ``substeps`` may be changed between stages.
 
-    Fields: ``active`` (DEM particle ids: body members in body order, then sediment particles),
+    Fields: ``active`` (DEM particle ids: body members in body order, a body pool's spare
+    particles after them, then sediment particles),
     per (active particle, slot): ``partner``, ``spring_s`` (e_s, N), ``bonded``; ``n_candidates``;
     per active particle ``force`` / ``spin_torque`` of the last substep. Body contact force and
     torque of the last substep are left in ``bodies.force`` / ``bodies.torque``.
