@@ -37,8 +37,8 @@ class Reserve:
     material: Material = STONE
 
     def extend(self, layout):
-        """The layout with the pool appended (REMOVED, parked at the lattice box's corner) and
-        the clast material added to its materials if it is not there yet."""
+        """The layout with the pool appended (REMOVED, at rest, in no fill, parked at the lattice
+        box's corner) and the clast material added to its materials if it is not there yet."""
         materials = list(layout.materials)
         if self.material not in materials:
             materials.append(self.material)
@@ -50,6 +50,8 @@ class Reserve:
             kind=np.concatenate([layout.kind, np.full(n, REMOVED, layout.kind.dtype)]),
             material=np.concatenate([layout.material, np.full(n, index, layout.material.dtype)]),
             body=np.concatenate([layout.body, np.full(n, -1, layout.body.dtype)]),
+            fill=np.concatenate([layout.fill, np.full(n, -1, layout.fill.dtype)]),
+            v=np.concatenate([layout.v, np.zeros((n, 2))]),
             materials=materials)
 
     def pool(self, n_particles):

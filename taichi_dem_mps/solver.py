@@ -52,18 +52,22 @@ class StageProfile:
 
 
 class Simulation:
-    def __init__(self, scene, arch="cpu", threads=None, reserve=None):
-        """reserve: a reserve.Reserve to keep room for clasts added during the run (drop_clast)."""
+    def __init__(self, scene, arch="cpu", threads=None, layout=None, reserve=None):
+        """``layout``: the particles to start from (default: the scene's own, built on its
+        lattice; a packed layout from packing.py for scenes with gates). ``reserve``: a
+        reserve.Reserve to keep room for clasts added during the run (drop_clast)."""
         self.scene = scene
         self.reserve = reserve
         s = scene.solver
         self.real = runtime.init(arch, s.precision, threads)
-        self.layout = build_layout(scene) if reserve is None else reserve.extend(build_layout(scene))
+        self.layout = build_layout(scene) if layout is None else layout
+        if reserve is not None:
+            self.layout = reserve.extend(self.layout)
         lay = self.layout
         n = len(lay.kind)
         rho, mu = self.material_fields(lay)
         self.particles = Particles(n, self.real)
-        self.particles.load(lay.x, np.zeros_like(lay.x), lay.kind, rho, mu, lay.body)
+        self.particles.load(lay.x, lay.v, lay.kind, rho, mu, lay.body)
         self.constants = MPSConstants.for_spacing(s.l0, s.re_number_density, s.re_laplacian)
         # The grid spans the tank and room above it for splashes; anything beyond is clamped.
         height = lay.upper[1] - lay.lower[1]
@@ -71,7 +75,8 @@ class Simulation:
                               self.constants.re_lap, s.max_neighbours,
                               close_radius=s.collision_distance * s.l0)
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
-                             s.collision_distance * s.l0, s.collision_restitution)
+                             s.collision_distance * s.l0, s.collision_restitution,
+                             gradient=s.pressure_gradient)
         self.pressure = PressureSolver(self.particles, self.cells, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
@@ -96,12 +101,13 @@ class Simulation:
         scene = self.scene
         d = scene.dem
         has_sediment = bool((self.layout.kind == SEDIMENT).any())
-        if not scene.bodies and self.reserve is None and not (d.sediment_contacts and has_sediment):
+        n_bodies = self.layout.n_bodies
+        if not n_bodies and self.reserve is None and not (d.sediment_contacts and has_sediment):
             return None, None
         bodies = None
-        if scene.bodies or self.reserve is not None:
+        if n_bodies or self.reserve is not None:
             spare = 0 if self.reserve is None else self.reserve.bodies
-            bodies = RigidBodies(self.particles, len(scene.bodies), scene.solver.l0, self.real, spare)
+            bodies = RigidBodies(self.particles, n_bodies, scene.solver.l0, self.real, spare)
             bodies.init_from_particles(
                 () if self.reserve is None else self.reserve.pool(self.particles.n_particles))
         try:
@@ -183,6 +189,8 @@ class Simulation:
             run("collision", self.mps.collide, self.dt)
         run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
         self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
+        if self.scene.solver.pressure_gradient == "constraint":
+            run("dummy_pressure", self.mps.extrapolate_dummy_pressure, self.reference_density(self.layout))
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
         if self.bodies is not None:
             run("rigid_projection", self.bodies.project)
