@@ -29,7 +29,9 @@ from .config import SCENES_DIR, ConfigError, load_scene, tank_bounds
 from .failures import SimulationFailure
 from .particles import BODY, REMOVED, SEDIMENT, WATER
 from .render import BACKGROUND, BODY_FILL_FACTOR, GAUGE_COLOR, LAYER_ORDER, particle_colors
+from .packing import packed_layout
 from .reserve import DropRefused, Reserve, drop_clast
+from .scene import CACHE_DIR
 from .solver import Simulation
 
 EXIT_BAD_INPUT = 2
@@ -38,12 +40,14 @@ COBBLE = 12  # particles in a dropped cobble (the paper's)
 GRAVEL = 4  # particles in a dropped gravel clast
 WINDOW_SIZE = (1280, 800)
 # Window regions in GGUI coordinates ([0, 1]^2, y up): the tank, the gauge trace below it, and
-# the control panel on the right.
-VIEW_REGION = (0.01, 0.30, 0.73, 0.99)
-TRACE_REGION = (0.04, 0.03, 0.72, 0.25)
-PANEL_LEFT = 0.745
+# on the right the controls, the scene list and the keys, top to bottom (imgui windows take
+# (left, top, width, height) measured from the top).
+VIEW_REGION = (0.01, 0.30, 0.69, 0.99)
+TRACE_REGION = (0.04, 0.03, 0.68, 0.25)
+PANEL_LEFT = 0.70
+PANEL_HEIGHTS = (0.56, 0.235, 0.2)  # controls, scenes, keys
 TRACE_SAMPLES = 600  # frames of gauge history shown
-PANEL_TEXT_WIDTH = 40  # characters per line of a message in the panel
+PANEL_TEXT_WIDTH = 50  # characters per line of a message in the panel
 TEXT = (0.1, 0.1, 0.1)
 TRACE_FRAME = (0.6, 0.6, 0.6)
 KEYS = (("Space", "play / pause"), ("S", "one step (while paused)"), ("R", "reset"),
@@ -143,9 +147,10 @@ class Knobs:
     mu_f: float  # Coulomb friction of the DEM contacts
 
     @classmethod
-    def of(cls, scene):
-        nu = [m.viscosity for m in scene.materials.values()
-              if m.phase == "sediment" and any(f.material == m.name for f in scene.fluids)]
+    def of(cls, sim):
+        """The values a simulation was built with."""
+        scene = sim.scene
+        nu = [sim.layout.materials[k].viscosity for k in sediment_materials(sim.layout)]
         return cls(scene.solver.courant, scene.dem.substeps, scene.solver.pressure_tolerance,
                    nu[0] if nu else None, scene.dem.mu_f)
 
@@ -164,10 +169,15 @@ def apply_knobs(sim, knobs):
         set_sediment_viscosity(sim, knobs.sediment_viscosity)
 
 
+def sediment_materials(layout):
+    """Indices of the materials of the sediment-fluid particles (from fluid blocks or fills)."""
+    return np.unique(layout.material[layout.kind == SEDIMENT])
+
+
 def set_sediment_viscosity(sim, nu):
     lay = sim.layout
     fluid = lay.kind == SEDIMENT  # the build's kinds: drops only add bodies and remove fluid
-    for k in np.unique(lay.material[fluid]):
+    for k in sediment_materials(lay):
         lay.materials[k] = replace(lay.materials[k], viscosity=nu)
     rho = sim.particles.rho.to_numpy()
     mu = sim.particles.mu.to_numpy()
@@ -273,15 +283,22 @@ class Sandbox:
 
     def load(self, scene_name, knobs=None):
         """Build the scene afresh (reset and scene switch both come here): with a reserve for
-        drops, the given knobs (default the scene's own), an empty gauge trace."""
+        drops, the given knobs (default the scene's own), an empty gauge trace. A scene with
+        gates or fills starts from its settled pile, as the scene runner's do (the packing is
+        computed once and cached in the same place)."""
         scene = load_scene(scene_name).with_solver(precision=self.precision)
+        layout = None
+        if scene.gates or scene.fills:
+            print(f"{scene.name}: settled pile from {CACHE_DIR} (computed there if missing)", flush=True)
+            layout = packed_layout(scene, CACHE_DIR, threads=self.threads).layout
         self.scene_name = scene_name
-        self.sim = Simulation(scene, threads=self.threads, reserve=Reserve())
-        self.knobs = Knobs.of(scene) if knobs is None else knobs
+        self.sim = Simulation(scene, threads=self.threads, layout=layout, reserve=Reserve())
+        self.knobs = Knobs.of(self.sim) if knobs is None else knobs
         apply_knobs(self.sim, self.knobs)
         lower, upper = tank_bounds(scene)
         self.view = ViewMap.fit(lower, upper, VIEW_REGION, self.window.get_window_shape())
-        self.gauge_x = 0.5 * (lower[0] + upper[0])
+        gauges = scene.output.gauges
+        self.gauge_x = gauges.x[0] if gauges is not None else 0.5 * (lower[0] + upper[0])
         self.trace = deque(maxlen=TRACE_SAMPLES)
         self.allocate_drawing(self.sim.particles.n_particles)
         self.sample_gauge()
@@ -427,7 +444,9 @@ class Sandbox:
 
     def draw_panel(self, gui):
         sim = self.sim
-        with gui.sub_window("Sandbox", PANEL_LEFT, 0.005, 1.0 - PANEL_LEFT - 0.005, 0.99):
+        width = 1.0 - PANEL_LEFT - 0.005
+        controls, scenes, keys = PANEL_HEIGHTS
+        with gui.sub_window("Sandbox", PANEL_LEFT, 0.005, width, controls):
             gui.text(f"scene: {self.scene_name}")
             if gui.button("Pause" if self.playing else "Play"):
                 self.toggle_play()
@@ -441,33 +460,30 @@ class Sandbox:
             gui.text(f"bodies {counts['bodies']} ({counts['spare_bodies']} more can drop)")
             gui.text(f"{1000 * self.frame_seconds:.0f} ms a frame")
             self.steps_per_frame = gui.slider_int("steps / frame", self.steps_per_frame, 1, 20)
+            for line in textwrap.wrap(self.message, PANEL_TEXT_WIDTH):
+                gui.text(line, color=(0.7, 0.1, 0.1))
             self.draw_knobs(gui)
             self.draw_gauge_controls(gui)
-            gui.text("switch scene:")
+        with gui.sub_window("Scenes", PANEL_LEFT, 0.005 + controls, width, scenes):
             for name in self.scenes:
                 if gui.button(name):
                     self.switch_scene(name)
-            gui.text("keys:")
+        with gui.sub_window("Keys", PANEL_LEFT, 0.005 + controls + scenes, width, keys):
             for key, what in KEYS:
-                gui.text(f"  {key}: {what}")
-            for line in textwrap.wrap(self.message, PANEL_TEXT_WIDTH):
-                gui.text(line, color=(0.7, 0.1, 0.1))
+                gui.text(f"{key}: {what}")
 
     def draw_knobs(self, gui):
         k = self.knobs
-        gui.text("knobs, from the next step on:")
-        gui.text("  Courant number (0: the scene's dt)")
-        courant = slider(gui, "Courant", k.courant, 0.0, 0.5)
+        gui.text("knobs, acting from the next step:")
+        courant = slider(gui, "Courant (0: dt)", k.courant, 0.0, 0.5)
         substeps = gui.slider_int("DEM substeps", k.dem_substeps, 1, 200)
-        gui.text("  log10 of pressure tolerance, and of")
-        gui.text("  sediment viscosity (m^2/s)")
-        tol = log_slider(gui, "log10 tol", k.pressure_tolerance, -8.0, -2.0)
+        tol = log_slider(gui, "log10 p tol", k.pressure_tolerance, -8.0, -2.0)
         nu = k.sediment_viscosity
         if nu is None:
-            gui.text("  (no sediment fluid in this scene)")
+            gui.text("(no sediment fluid in this scene)")
         else:
-            nu = log_slider(gui, "log10 nu", nu, -6.0, -1.0)
-        mu_f = slider(gui, "friction", k.mu_f, 0.0, 1.0)
+            nu = log_slider(gui, "log10 nu m2/s", nu, -6.0, -1.0)
+        mu_f = slider(gui, "friction mu_f", k.mu_f, 0.0, 1.0)
         changed = Knobs(courant, substeps, tol, nu, mu_f)
         if changed != k:
             self.set_knobs(changed)

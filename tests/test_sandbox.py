@@ -174,9 +174,8 @@ def test_knobs_act_on_a_running_simulation():
     data["materials"]["mud"] = {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}
     data["fluids"] = [{"material": "water", "box": [[0.0, 0.1], [0.4, 0.3]]},
                       {"material": "mud", "box": [[0.0, 0.0], [0.4, 0.1]]}]
-    scene = scene_from_dict(data)
-    sim = Simulation(scene, reserve=Reserve(bodies=1, particles=12))
-    assert Knobs.of(scene) == Knobs(0.0, 100, 1e-4, 1e-6, 0.5)
+    sim = Simulation(scene_from_dict(data), reserve=Reserve(bodies=1, particles=12))
+    assert Knobs.of(sim) == Knobs(0.0, 100, 1e-4, 1e-6, 0.5)
     apply_knobs(sim, Knobs(courant=0.3, dem_substeps=20, pressure_tolerance=1e-6,
                            sediment_viscosity=1e-3, mu_f=0.1))
     assert (sim.scene.solver.courant, sim.pressure.tolerance) == (0.3, 1e-6)
