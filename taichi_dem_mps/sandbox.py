@@ -330,16 +330,15 @@ class Sandbox:
         """A mouse press at window position uv: inside the tank view, drop a cobble (left
         button) or a gravel clast (right button) there."""
         if not self.view.contains(uv):
-            return None
+            return
         n = COBBLE if button == ti.ui.LMB else GRAVEL
         x, y = self.view.to_world(uv)
         try:
             b = drop_clast(self.sim, n, (x, y))
         except DropRefused as err:
             self.message = f"drop refused: {err}"
-            return None
+            return
         self.message = f"dropped body {b} ({n} particles) at x = {x:.3f}, y = {y:.3f} m"
-        return b
 
     def request_screenshot(self, path):
         """Save the next drawn frame to path (GGUI can only save a frame before showing it)."""

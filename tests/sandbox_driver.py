@@ -71,7 +71,7 @@ def drive(app):
     note("played_after_reset")
     app.switch_scene("drop_test")
     note("switched")
-    yield from frames(60)
+    yield from frames(130)
     note("switched_played")
-    record["frames"] = 60 + 40 + 20 + 20 + 1 + 30 + 60
+    record["frames"] = 60 + 40 + 20 + 20 + 1 + 30 + 130
     (out / "record.json").write_text(json.dumps(record, indent=1))

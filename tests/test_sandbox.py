@@ -69,7 +69,7 @@ def run(display, tmp_path_factory):
 
 def test_it_plays_for_a_few_hundred_frames(run):
     record, _ = run
-    assert record["frames"] >= 200
+    assert record["frames"] >= 300
     start, played = record["start"], record["played"]
     assert start["t"] == 0 and start["playing"]
     assert played["steps"] == 60 * 2  # two steps a frame by default
@@ -120,7 +120,7 @@ def test_reset_and_scene_switch_rebuild_the_scene(run):
     switched, later = record["switched"], record["switched_played"]
     assert switched["scene"] == "drop_test" and switched["t"] == 0
     assert (switched["water"], switched["bodies"], switched["body_particles"]) == (0, 1, COBBLE)
-    assert later["steps"] == 60 * 2
+    assert later["steps"] == 130 * 2
 
 
 def test_gauge_trace_follows_the_surge(run):
