@@ -52,13 +52,17 @@ class StageProfile:
 
 
 class Simulation:
-    def __init__(self, scene, arch="cpu", threads=None, layout=None):
+    def __init__(self, scene, arch="cpu", threads=None, layout=None, reserve=None):
         """``layout``: the particles to start from (default: the scene's own, built on its
-        lattice; a packed layout from packing.py for scenes with gates)."""
+        lattice; a packed layout from packing.py for scenes with gates). ``reserve``: a
+        reserve.Reserve to keep room for clasts added during the run (drop_clast)."""
         self.scene = scene
+        self.reserve = reserve
         s = scene.solver
         self.real = runtime.init(arch, s.precision, threads)
         self.layout = build_layout(scene) if layout is None else layout
+        if reserve is not None:
+            self.layout = reserve.extend(self.layout)
         lay = self.layout
         n = len(lay.kind)
         rho, mu = self.material_fields(lay)
@@ -99,12 +103,14 @@ class Simulation:
         d = scene.dem
         has_sediment = bool((self.layout.kind == SEDIMENT).any())
         n_bodies = self.layout.n_bodies
-        if not n_bodies and not (d.sediment_contacts and has_sediment):
+        if not n_bodies and self.reserve is None and not (d.sediment_contacts and has_sediment):
             return None, None
         bodies = None
-        if n_bodies:
-            bodies = RigidBodies(self.particles, n_bodies, scene.solver.l0, self.real)
-            bodies.init_from_particles()
+        if n_bodies or self.reserve is not None:
+            spare = 0 if self.reserve is None else self.reserve.bodies
+            bodies = RigidBodies(self.particles, n_bodies, scene.solver.l0, self.real, spare)
+            bodies.init_from_particles(
+                () if self.reserve is None else self.reserve.pool(self.particles.n_particles))
         try:
             dem = DEMContacts(self.particles, bodies, self.cells, scene.solver.l0, k_n=d.k_n, k_s=d.k_s,
                               eta_n=ETA_N if d.eta_n is None else d.eta_n,
