@@ -25,7 +25,8 @@ def landslide_runs(tmp_path_factory):
     out = {}
     for name in LANDSLIDES:
         folder = root / name
-        code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet",
+        # one thread: bit-for-bit what the README's figures were measured with
+        code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet", "--threads", "1",
                                "--cache", str(root / "cache"), "--final-state"])
         assert code == 0
         out[name] = (json.loads((folder / "summary.json").read_text()), np.load(folder / "final_state.npz"))
