@@ -117,6 +117,7 @@ def comparison(summaries):
             "heller_hager_2010": next(iter(s.get("heller_hager_2010", {}).values()), None),
             "wall_time_s": s["wall_time_s"],
             "steps": s["steps"],
+            "dem_substeps": s.get("dem_substeps", 0),
         }
     return out
 
@@ -138,7 +139,8 @@ def main(argv=None):
     for name, row in table.items():
         crest = row["first_crest_height_m"]
         print(f"{name:32s} first crest {1e3 * crest if crest else float('nan'):6.1f} mm   "
-              f"deposit centroid x {row['deposit']['centroid_m'][0] if row['deposit'] else float('nan'):6.3f} m")
+              f"deposit centroid x {row['deposit']['centroid_m'][0] if row['deposit'] else float('nan'):6.3f} m   "
+              f"{row['steps']} steps, {row['dem_substeps']} DEM substeps each, {row['wall_time_s']:.0f} s wall")
     print(f"-> {target}")
     return 0
 

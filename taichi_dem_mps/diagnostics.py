@@ -35,11 +35,19 @@ class BottomPressure:
     def __init__(self, sim, cfg):
         lay = sim.layout
         l0 = sim.scene.solver.l0
-        y0 = lay.x[lay.kind == WATER, 1].min() - l0
+        fluid = np.isin(lay.kind, (WATER, SEDIMENT))
+        y0 = lay.x[fluid, 1].min() - l0
         self.rows = np.flatnonzero((lay.kind == WALL) & (np.abs(lay.x[:, 1] - y0) < 0.25 * l0)
                                    & (lay.x[:, 0] >= cfg.x[0]) & (lay.x[:, 0] <= cfg.x[1]))
         if self.rows.size == 0:
             raise ValueError("output.bottom_pressure.x: no bottom wall particle in that range")
+        # the weight of the fluid columns over the row, per unit area: sum rho g l0 over each
+        # column (rho_w g h_w + rho_s g h_s for layers), averaged over the row's columns
+        rho = np.array([m.density for m in lay.materials])
+        g = abs(sim.scene.gravity[1])
+        xs = lay.x[self.rows, 0]
+        weight = [(rho[lay.material[fluid & (np.abs(lay.x[:, 0] - x) < 0.25 * l0)]] * g * l0).sum() for x in xs]
+        self.hydrostatic = float(np.mean(weight))
 
     def sample(self, t, snap):
         return (t, float(snap["p"][self.rows].mean()))

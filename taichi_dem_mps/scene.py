@@ -346,6 +346,7 @@ def report_series(sim, folder, series, recorders=()):
         last = t >= t[-1] - 1.0
         report["p_bottom_mean_last_second"] = float(p[last].mean())
         report["rho_g_h"] = rho * g * h
+        report["p_bottom_hydrostatic"] = next(r for r in recorders if r.name == "bottom_pressure").hydrostatic
     if "body_height" in series:
         from .dem import RESTITUTION_TARGET
         from .diagnostics import rebounds
@@ -520,6 +521,7 @@ def run(args):
             "dt_min_s": sim.dt_min,
             "dt_max_s": sim.dt_max,
             "steps_reduced_by_limits": sim.reduced_steps,
+            "dem_substeps": sim.dem.substeps if sim.dem is not None else 0,
             "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
             "settings": sim.settings(),
             "arch": args.arch,
