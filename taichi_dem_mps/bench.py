@@ -1,4 +1,4 @@
-"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem [options]``.
+"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem|tradeoff [options]``.
 
 ``mps``: the dam break at several spacings, the time step fixed at --dt where the Courant limit
 allows (steps past it are shortened and counted). Prints particles, steps per second, us per
@@ -14,7 +14,10 @@ import platform
 import sys
 import time
 
+from pathlib import Path
+
 from .config import load_scene, scene_from_dict
+from .scene import REPO_RENDERS
 from .solver import Simulation, StageProfile
 
 
@@ -101,7 +104,14 @@ def main(argv=None):
     dem.add_argument("--duration", type=float, default=0.5)
     dem.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
     dem.add_argument("--threads", type=int)
+    trade = sub.add_parser("tradeoff", help="wall time against error over the accuracy knobs (tradeoff.py)")
+    trade.add_argument("--full", action="store_true", help="also l0 = 0.005 and the paper preset (long)")
+    trade.add_argument("--out", type=Path, default=REPO_RENDERS / "tradeoff")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.what == "tradeoff":
+        from .tradeoff import bench_tradeoff
+        bench_tradeoff(args)
+        return 0
     {"mps": bench_mps, "dem": bench_dem}[args.what](args)
     return 0
 

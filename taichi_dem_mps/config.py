@@ -202,9 +202,48 @@ class SceneConfig:
     fills: tuple = ()
     packing: PackingConfig = PackingConfig()
     source: str = ""
+    preset: str = None  # the preset the knobs came from (PRESETS), if any
 
     def with_solver(self, **changes):
         return replace(self, solver=replace(self.solver, **changes))
+
+
+# ----------------------------------------------------------------------------- presets
+
+# Bundles of the accuracy knobs (SPEC 9), chosen by a scene's top-level ``preset`` or by
+# ``--preset``; a knob the scene file sets beside its preset, or the command line sets beside
+# ``--preset``, wins over the bundle.
+PRESETS = {
+    # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
+    # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
+    "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
+                         "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4},
+              "dem": {"substeps": 100}},
+    # What the shipped two-fluid and landslide scenes use: dt = 1 ms, the constraint-force gradient
+    # with the still-water settings (scenes/still_water.toml: re_n 3.1, relaxation 0.1), the
+    # paper's 100 substeps (dt_DEM = 1e-5 s, 115 per single-particle contact time).
+    "balanced": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
+                            "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.1,
+                            "pressure_tolerance": 1e-4},
+                 "dem": {"substeps": 100}},
+    # A longer step and a looser solve: dt = 1.5 ms, 40 substeps (dem.suggest_substeps: 39 for 30
+    # DEM steps per contact time), CG to 1e-3. At 2 ms a splash particle left the landslide tank
+    # at 6.8 m/s (sediment_fluid_cobbles, t = 0.89 s); 1.5 ms runs the landslides through. Still
+    # water's bottom pressure (2-3 s) reads -4.5 % at relaxation 0.1 with a 2 ms step (-2.2 % at
+    # 1 ms), -2.75 % at 0.2 and -1.8 % at 0.3; at 1.5 ms -2.95 % at 0.1 and -2.35 % at 0.2:
+    # hence 0.3.
+    "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
+                        "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
+                        "pressure_tolerance": 1e-3},
+             "dem": {"substeps": 40}},
+}
+
+
+def with_preset(data, preset, path="preset"):
+    """Scene data with a preset's knobs under its own [solver] and [dem] tables (the file's
+    values win)."""
+    name = _string(preset, path, tuple(PRESETS))
+    return merged({k: dict(v) for k, v in PRESETS[name].items()}, data)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -404,7 +443,7 @@ def _number_list(value, path, **limits):
 
 
 TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",
-            "output", "bodies", "dem", "gates", "fills", "packing")
+            "output", "bodies", "dem", "gates", "fills", "packing", "preset")
 
 
 def _body(t, path, materials):
@@ -482,6 +521,8 @@ def _dem(table, path="dem"):
 def scene_from_dict(data, source=""):
     _check_keys(data, TOP_KEYS, "")
     data = {"fluids": [], **data}
+    if "preset" in data:
+        data = with_preset(data, data["preset"])
     for key in ("name", "duration", "materials", "walls"):
         if key not in data:
             raise ConfigError(f"{key}: missing; a scene needs name, duration, materials and walls")
@@ -511,7 +552,7 @@ def scene_from_dict(data, source=""):
                   for k, t in enumerate(_list_of_tables(data.get("fills", []), "fills")))
     packing = _packing(data.get("packing", {}))
     scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
-                        tuple(fluids), output, bodies, dem, gates, fills, packing, source)
+                        tuple(fluids), output, bodies, dem, gates, fills, packing, source, data.get("preset"))
     _check_geometry(scene)
     check_run_size(scene)
     if output.rebounds is not None and output.rebounds.body >= len(bodies):
@@ -613,6 +654,12 @@ def read_scene_data(path, seen=()):
     return merged(read_scene_data(base_path, seen + (path.resolve(),)), data)
 
 
-def load_scene(name_or_path):
+def load_scene(name_or_path, preset=None):
+    """The scene, with ``preset`` (a name in PRESETS, the command line's --preset) replacing the
+    file's own knobs of that preset."""
     path = resolve_scene_path(name_or_path)
-    return scene_from_dict(read_scene_data(path), source=str(path))
+    data = read_scene_data(path)
+    if preset is not None:
+        _string(preset, "--preset", tuple(PRESETS))
+        data = merged(data, {"preset": preset, **PRESETS[preset]})
+    return scene_from_dict(data, source=str(path))

@@ -286,12 +286,32 @@ class MPSStages:
                 elif self.outside_box(self.pt.x[i]):
                     self.escaped[None] += 1
 
+    @ti.func
+    def fluid_density_near(self, i, rho_ref):
+        """w-weighted mean density of the moving particles within re_n of wall particle i (the
+        fluid the wall holds back), rho_ref where there are none."""
+        xi = self.pt.x[i]
+        sw = 0.0
+        srho = 0.0
+        for k in range(self.cells.nbr_count[i]):
+            j = self.cells.nbr[i, k]
+            if is_moving(self.pt.kind[j]):
+                w = weight((self.pt.x[j] - xi).norm(), self.c.re_n)
+                sw += w
+                srho += w * self.pt.rho[j]
+        rho = rho_ref
+        if sw > 0:
+            rho = srho / sw
+        return rho
+
     @ti.kernel
     def extrapolate_dummy_pressure(self, rho_ref: ti.f64):
         """Pressure of the dummy particles for the "constraint" gradient, which (unlike
         Koshizuka's) needs every neighbour's pressure: the w-weighted mean over the wall
-        particles within re_n of p_w + rho_ref g.(x_d - x_w), the hydrostatic extrapolation of
-        Adami, Hu & Adams (2012) for a fixed wall. Left at p = 0, the dummies pulled the water
+        particles within re_n of p_w + rho g.(x_d - x_w), the hydrostatic extrapolation of
+        Adami, Hu & Adams (2012) for a fixed wall, with rho the density of the fluid next to the
+        wall particle (with the lightest fluid's, 0.05 m of a fluid ten times heavier than the
+        water over it read its bottom pressure 8 % high). Left at p = 0, the dummies pulled the water
         towards the walls and the bottom pressure read 19 % high (re_n = 3.1 l0, measured).
         Dummies have no neighbour list, so each wall particle scatters to those in its own."""
         for i in self.pt.x:
@@ -300,13 +320,14 @@ class MPSStages:
         for i in self.pt.x:
             if self.pt.kind[i] == WALL:
                 xi = self.pt.x[i]
+                rho = self.fluid_density_near(i, rho_ref)
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
                     if self.pt.kind[j] == DUMMY:
                         r = (self.pt.x[j] - xi).norm()
                         w = weight(r, self.c.re_n)
-                        val = self.pt.p[i] + rho_ref * self.gravity.dot(self.pt.x[j] - xi)
-                        ti.atomic_add(self.pt.dv[j], ti.Vector([w * val, w]))
+                        val = self.pt.p[i] + rho * self.gravity.dot(self.pt.x[j] - xi)
+                        ti.atomic_add(self.pt.dv[j], ti.Vector([w * val, w], dt=self.pt.real))
         for i in self.pt.x:
             if self.pt.kind[i] == DUMMY:
                 acc = self.pt.dv[i]

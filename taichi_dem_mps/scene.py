@@ -41,6 +41,8 @@ def parse_args(argv):
     step = ap.add_mutually_exclusive_group()
     step.add_argument("--dt", type=float, help="fixed time step (s)")
     step.add_argument("--courant", type=float, help="time step from this Courant number")
+    ap.add_argument("--preset", choices=("fast", "balanced", "paper"),
+                    help="a bundle of the accuracy knobs (config.PRESETS); --dt, --courant, --precision still win")
     ap.add_argument("--precision", choices=("float32", "float64"))
     ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
     ap.add_argument("--threads", type=int, help="CPU threads (1 makes a run bit-for-bit repeatable)")
@@ -449,7 +451,7 @@ def run(args):
     from .solver import Simulation
     from .video import VideoWriter, frame_times
 
-    scene = apply_overrides(load_scene(args.scene), args)
+    scene = apply_overrides(load_scene(args.scene, args.preset), args)
     target = args.out if args.out is not None else REPO_RENDERS / scene.name
     if target.exists() and not args.force:
         raise ConfigError(f"--out: {target} already exists; pass --force to replace it")
@@ -523,6 +525,7 @@ def run(args):
             "steps_reduced_by_limits": sim.reduced_steps,
             "dem_substeps": sim.dem.substeps if sim.dem is not None else 0,
             "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
+            "preset": scene.preset,
             "settings": sim.settings(),
             "arch": args.arch,
             "threads": args.threads,
@@ -583,7 +586,15 @@ def main(argv=None):
         return err.exit_code
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
+    if not args.quiet:
+        print(format_profile(summary["stage_profile"], summary["wall_time_s"]))
     return 0
+
+
+def format_profile(profile, wall):
+    """The per-stage profile as lines: stage, calls, seconds, share of the run's wall time."""
+    return "\n".join(f"  {name:20s} {entry['calls']:8d} calls {entry['seconds']:9.2f} s "
+                     f"{100 * entry['seconds'] / max(wall, 1e-12):5.1f} %" for name, entry in profile.items())
 
 
 if __name__ == "__main__":

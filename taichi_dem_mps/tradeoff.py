@@ -1,0 +1,162 @@
+"""The speed/accuracy trade (issue 6): ``python -m taichi_dem_mps.bench tradeoff [--full]``.
+
+Each variant is a scene file laid over a shipped scene (``base``) with some knobs changed, run by
+the scene runner itself (so it pays for, and measures, exactly what a user's run does) into a
+temporary folder. Errors:
+
+- dam break: the surge front's RMS relative error against Martin & Moyce (references.py);
+- landslide (``sediment_fluid_cobbles`` to 2 s): against the finest variant of the sweep, the RMS
+  of eta at the gauge over 0-2 s relative to the finest run's first crest, and the first crest
+  height's relative error.
+
+Writes ``renders/tradeoff/``: ``tradeoff.csv``, ``tradeoff.md`` (a Markdown table) and
+``tradeoff.png`` (wall time against error, Pareto fronts marked). Runs use one thread, so a
+variant's result is repeatable; a landslide is chaotic, so any change of knob moves its gauge
+series by a few percent whatever the knob: the finest run is a reference, not the truth.
+"""
+
+import csv
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .config import SCENES_DIR
+from .scene import REPO_RENDERS
+
+# (label, scene, {table: {key: value}}); the landslide's first variant is its reference.
+DAM = [
+    ("dam l0=0.02", "dam_break", {"solver": {"l0": 0.02}}),
+    ("dam l0=0.01 (default)", "dam_break", {}),
+    ("dam l0=0.01 float32", "dam_break", {"solver": {"precision": "float32"}}),
+    ("dam l0=0.01 courant 0.2", "dam_break", {"solver": {"courant": 0.2}}),
+    ("dam l0=0.01 re_lap 2.1", "dam_break", {"solver": {"re_laplacian": 2.1}}),
+    ("dam l0=0.01 tol 1e-3", "dam_break", {"solver": {"pressure_tolerance": 1e-3}}),
+]
+SLIDE = [
+    ("slide dt=0.5 ms (reference)", "sediment_fluid_cobbles", {"solver": {"dt": 5e-4}}),
+    ("slide balanced", "sediment_fluid_cobbles", {}),
+    ("slide fast", "sediment_fluid_cobbles", {"preset": "fast"}),
+    ("slide 30 substeps", "sediment_fluid_cobbles", {"dem": {"substeps": 30}}),
+    ("slide tol 1e-3", "sediment_fluid_cobbles", {"solver": {"pressure_tolerance": 1e-3}}),
+    ("slide float32", "sediment_fluid_cobbles", {"solver": {"precision": "float32"}}),
+]
+FULL_EXTRA = [
+    ("dam l0=0.005", "dam_break", {"solver": {"l0": 0.005}}),
+    ("slide paper", "sediment_fluid_cobbles", {"preset": "paper"}),
+]
+DAM_DURATION = 0.5  # s: the front passes the last Martin & Moyce point (T = 3.2) by 0.37 s
+SLIDE_DURATION = 2.0  # s: the first crest reaches the gauge by ~1.4 s
+
+
+def toml_value(v):
+    return json.dumps(v) if isinstance(v, str) else repr(v)
+
+
+def variant_file(folder, label, base, changes, duration):
+    """A scene file that lays ``changes`` over scenes/``base``.toml."""
+    lines = [f'base = "{(SCENES_DIR / base).as_posix()}"', f"duration = {duration!r}"]
+    if "preset" in changes:
+        lines.append(f'preset = "{changes["preset"]}"')
+    for table, values in changes.items():
+        if table == "preset":
+            continue
+        lines.append(f"[{table}]")
+        lines += [f"{k} = {toml_value(v)}" for k, v in values.items()]
+    path = folder / f"{abs(hash(label))}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def run_variant(folder, label, base, changes, duration, cache):
+    from .scene import main as run_scene
+    path = variant_file(folder, label, base, changes, duration)
+    out = folder / path.stem
+    code = run_scene([str(path), "--out", str(out), "--no-video", "--quiet", "--threads", "1",
+                      "--cache", str(cache)])
+    if code != 0:
+        return {"label": label, "failed": f"exit {code}"}
+    summary = json.loads((out / "summary.json").read_text())
+    row = {"label": label, "scene": base, "particles": sum(summary["particles"][k] for k in ("water", "sediment", "body")),
+           "steps": summary["steps"], "wall_time_s": summary["wall_time_s"]}
+    if "front_rms_relative_error" in summary:
+        row["error"] = summary["front_rms_relative_error"]
+        row["error_kind"] = "front RMS vs Martin & Moyce"
+    if (out / "gauges.csv").is_file():
+        data = np.loadtxt(out / "gauges.csv", delimiter=",", skiprows=1)
+        row["gauge"] = data
+        row["first_crest_m"] = summary["gauges"]["eta_1.000"]["first_crest_height_m"]
+    return row
+
+
+def score_slides(rows):
+    ref = rows[0]
+    for row in rows:
+        if "gauge" not in row or "gauge" not in ref:
+            continue
+        t = ref["gauge"][:, 0]
+        eta = np.interp(t, row["gauge"][:, 0], row["gauge"][:, 1])
+        row["error"] = float(np.sqrt(np.mean((eta - ref["gauge"][:, 1]) ** 2)) / ref["first_crest_m"])
+        row["error_kind"] = "gauge RMS 0-2 s / reference crest"
+        row["crest_error"] = (row["first_crest_m"] - ref["first_crest_m"]) / ref["first_crest_m"]
+
+
+def pareto(rows):
+    """Labels of the rows no other row beats in both wall time and error."""
+    ok = [r for r in rows if "error" in r]
+    return {r["label"] for r in ok if not any(o["wall_time_s"] <= r["wall_time_s"] and o["error"] <= r["error"]
+                                              and (o["wall_time_s"], o["error"]) != (r["wall_time_s"], r["error"])
+                                              for o in ok)}
+
+
+def write_outputs(target, dam, slides):
+    from .plots import plt
+    target.mkdir(parents=True, exist_ok=True)
+    fields = ("label", "scene", "particles", "steps", "wall_time_s", "error", "error_kind", "crest_error", "failed")
+    with open(target / "tradeoff.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        for r in dam + slides:
+            w.writerow(r)
+    lines = ["| variant | particles | steps | wall time (s) | error | first-crest error |", "|---|---|---|---|---|---|"]
+    for r in dam + slides:
+        err = f"{100 * r['error']:.1f} % ({r['error_kind']})" if "error" in r else r.get("failed", "")
+        crest = f"{100 * r['crest_error']:+.1f} %" if "crest_error" in r else ""
+        lines.append(f"| {r['label']} | {r.get('particles', '')} | {r.get('steps', '')} | "
+                     f"{r.get('wall_time_s', float('nan')):.1f} | {err} | {crest} |")
+    (target / "tradeoff.md").write_text("\n".join(lines) + "\n")
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, rows, title in ((axes[0], dam, "dam break (1 thread)"), (axes[1], slides, "landslide, 2 s (1 thread)")):
+        front = pareto(rows)
+        for r in rows:
+            if "error" not in r:
+                continue
+            ax.plot(r["wall_time_s"], 100 * r["error"], "o", color="tab:red" if r["label"] in front else "tab:blue")
+            ax.annotate(r["label"], (r["wall_time_s"], 100 * r["error"]), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_xlabel("wall time (s)")
+        ax.set_ylabel(f"error (%): {rows[0].get('error_kind', '')}" if rows else "error (%)")
+        ax.set_title(title + " — red: Pareto front")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(target / "tradeoff.png", dpi=110)
+    plt.close(fig)
+    return "\n".join(lines)
+
+
+def bench_tradeoff(args):
+    dam_variants, slide_variants = list(DAM), list(SLIDE)
+    if args.full:
+        dam_variants += [v for v in FULL_EXTRA if v[1] == "dam_break"]
+        slide_variants += [v for v in FULL_EXTRA if v[1] != "dam_break"]
+    with tempfile.TemporaryDirectory(prefix="tdm-tradeoff-") as tmp:
+        folder = Path(tmp)
+        cache = REPO_RENDERS / ".cache"
+        dam = [run_variant(folder, *v, DAM_DURATION, cache) for v in dam_variants]
+        slides = [run_variant(folder, *v, SLIDE_DURATION, cache) for v in slide_variants]
+    score_slides(slides)
+    table = write_outputs(args.out, dam, slides)
+    print(table)
+    print(f"-> {args.out}")
