@@ -6,7 +6,7 @@ and stops once the RMS speed of its particles is below ``packing.rest_speed`` (a
 particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses. Its final positions and velocities replace the
 fill particles of the scene's own layout: every run starts from that settled pile with the gates
 gone. The result is cached in a file keyed on everything that shapes it (the walls, gates, fills,
-materials, solver and DEM settings, gravity, the packing settings and this package's version), so a
+materials, solver and DEM settings, gravity, the packing settings and this package's source code), so a
 second run reuses it and a changed scene recomputes it.
 """
 
@@ -33,11 +33,20 @@ class PackingResult:
     rms_speed: float  # RMS speed of the fill particles at the end (m/s)
 
 
+def code_digest():
+    """Digest of this package's source: a pile settled by other physics code is another pile (a
+    cache kept across a change of the DEM walls launched a clast off the pile at 2.3 m/s)."""
+    h = hashlib.sha256(__version__.encode())
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def packing_key(scene):
     """Digest of everything the settled pile depends on (not the water, outputs or duration)."""
     parts = {name: asdict(scene)[name] for name in ("walls", "gates", "fills", "materials", "solver",
                                                     "dem", "gravity", "packing")}
-    text = json.dumps(parts, sort_keys=True, default=str) + __version__
+    text = json.dumps(parts, sort_keys=True, default=str) + code_digest()
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
