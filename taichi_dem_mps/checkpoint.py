@@ -70,15 +70,25 @@ def save(folder, sim, description, series, progress):
             "series": list(series)}
     arrays["meta"] = np.array(json.dumps(meta))
     path = folder / PATTERN.format(steps=sim.steps)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_npz_atomically(path, arrays)
     for old in all_in(folder)[:-KEEP]:
         old.unlink()
     return path
+
+
+def write_npz_atomically(path, arrays):
+    """``arrays`` into ``path`` (.npz) through a temporary file renamed into place: a reader
+    finds the old file or the whole new one, never a part."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def all_in(folder):

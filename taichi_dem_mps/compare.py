@@ -96,12 +96,11 @@ def draw_fig4(path, folders, summaries):
 
 def draw_fig5(path, folders, names):
     from .plots import plot_gauges
-    ts, etas = [], []
-    for folder in folders:
+    lines = []
+    for folder, name in zip(folders, names):
         header, data = read_gauges(folder)
-        ts.append(data[:, 0])
-        etas.append(data[:, 1])
-    plot_gauges(path, ts, etas, list(names), f"wave gauge {header[1]} (the paper's fig. 5)")
+        lines.append((name, data[:, 0], data[:, 1]))
+    plot_gauges(path, lines, f"wave gauge {header[1]} (the paper's fig. 5)")
 
 
 def comparison(summaries):

@@ -7,7 +7,7 @@ path and what is allowed; the physics never sees text.
 import difflib
 import math
 import sys
-from dataclasses import dataclass, fields, replace
+from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 
 if sys.version_info >= (3, 11):
@@ -318,9 +318,14 @@ def _region(table, path):
 
 
 def _dataclass_table(cls, table, path, checks):
-    """Read a table into a frozen dataclass, using the defaults for absent keys."""
+    """Read a table into a frozen dataclass, using the defaults for absent keys; a key without a
+    default must be there."""
     names = [f.name for f in fields(cls)]
     _check_keys(table, names, path)
+    required = [f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING]
+    for key in required:
+        if key not in table:
+            raise ConfigError(f"{path}.{key}: missing; {path} needs {', '.join(required)}")
     values = {}
     for key, value in table.items():
         values[key] = checks[key](value, f"{path}.{key}")
@@ -419,16 +424,9 @@ def _output(table, path="output"):
         gauges = _dataclass_table(GaugeOutput, table["gauges"], f"{path}.gauges", {
             "x": _number_list, "level": _number,
             "width": lambda v, p: _number(v, p, positive=True)})
-        for key in ("x", "level"):
-            if key not in table["gauges"]:
-                raise ConfigError(f"{path}.gauges.{key}: missing (gauge x positions and the still-water "
-                                  f"level, metres)")
     if "slide" in table:
         slide = _dataclass_table(SlideOutput, table["slide"], f"{path}.slide", {
             "level": _number, "slope": lambda v, p: _number(v, p, positive=True, maximum=89.0)})
-        for key in ("level", "slope"):
-            if key not in table["slide"]:
-                raise ConfigError(f"{path}.slide.{key}: missing (still-water level in m, slope in degrees)")
     snapshots = ()
     if "snapshots" in table:
         snapshots = tuple(sorted(_number_list(table["snapshots"], f"{path}.snapshots", minimum=0.0)))

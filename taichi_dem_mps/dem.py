@@ -265,9 +265,10 @@ class DEMContacts:
         self.seg_b = ti.Vector.field(2, real, ns)
         self.seg_out = ti.Vector.field(2, real, ns)
         if self.n_segments:
-            self.seg_a.from_numpy(segments[:, 0:2].astype(np.float64 if real == ti.f64 else np.float32))
-            self.seg_b.from_numpy(segments[:, 2:4].astype(np.float64 if real == ti.f64 else np.float32))
-            self.seg_out.from_numpy(segments[:, 4:6].astype(np.float64 if real == ti.f64 else np.float32))
+            segments = segments.astype(np.float64 if real == ti.f64 else np.float32)
+            self.seg_a.from_numpy(segments[:, 0:2])
+            self.seg_b.from_numpy(segments[:, 2:4])
+            self.seg_out.from_numpy(segments[:, 4:6])
         self.seg_spring = ti.field(real, (na, ns))  # tangential spring against each segment
         self.seg_near = ti.field(ti.i32, (na, ns))  # within the candidate radius this MPS step
         # [0]: candidate pairs this step, [1]: worst slot overflow

@@ -9,36 +9,29 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_fixed_solid, is_moving
+from .particles import BODY, DIM, DUMMY, REMOVED, SEDIMENT, WALL, WATER, is_fixed_solid, is_moving
 
 
-def lattice_constants(re, l0):
-    """(n0, lambda) of a square lattice of spacing l0 for radius re."""
-    reach = int(math.ceil(re / l0)) + 1
-    n0 = 0.0
-    wr2 = 0.0
-    for a in range(-reach, reach + 1):
-        for b in range(-reach, reach + 1):
-            if a == 0 and b == 0:
-                continue
-            r = l0 * math.hypot(a, b)
-            if r < re:
-                w = re / r - 1.0
-                n0 += w
-                wr2 += w * r * r
-    return n0, wr2 / n0
-
-
-def lattice_derivative_moment(re, l0):
-    """sum_j F(r_j) x_j^2 over a square lattice of spacing l0 within re, F = -w'(r)/r = re/r^3."""
+def lattice_neighbours(re, l0):
+    """(x offset, distance) of every site of a square lattice of spacing l0 within re of a site."""
     reach = math.ceil(re / l0) + 1
-    total = 0.0
     for a in range(-reach, reach + 1):
         for b in range(-reach, reach + 1):
             r = l0 * math.hypot(a, b)
             if 0 < r < re:
-                total += re / r ** 3 * (a * l0) ** 2
-    return total
+                yield a * l0, r
+
+
+def lattice_constants(re, l0):
+    """(n0, lambda) of a square lattice of spacing l0 for radius re."""
+    w = [(re / r - 1.0, r) for _, r in lattice_neighbours(re, l0)]
+    n0 = sum(wi for wi, _ in w)
+    return n0, sum(wi * r * r for wi, r in w) / n0
+
+
+def lattice_derivative_moment(re, l0):
+    """sum_j F(r_j) x_j^2 over a square lattice of spacing l0 within re, F = -w'(r)/r = re/r^3."""
+    return sum(re / r ** 3 * x * x for x, r in lattice_neighbours(re, l0))
 
 
 @dataclass(frozen=True)
@@ -147,9 +140,11 @@ class MPSStages:
             d = self.pt.x[j] - xi
             r2 = d.dot(d)
             kind_j = self.pt.kind[j]
-            fixed = kind_j == WALL or kind_j == DUMMY
-            if r2 < dist * dist and r2 > 0 and (is_moving(kind_j) or (fixed and kind_i != BODY)) \
-                    and not (kind_i == BODY and kind_j == BODY):
+            fixed = is_fixed_solid(kind_j)
+            partner = is_moving(kind_j) or fixed
+            if kind_i == BODY:
+                partner = kind_j == WATER or kind_j == SEDIMENT  # bodies and walls: DEM contacts
+            if r2 < dist * dist and r2 > 0 and partner:
                 nrm = d / ti.sqrt(r2)
                 vj = ti.Vector.zero(self.pt.real, DIM)
                 share = 1.0  # of the approach an immovable partner reflects
@@ -254,15 +249,16 @@ class MPSStages:
                     j = self.cells.nbr[i, k]
                     d = self.pt.x[j] - xi
                     r2 = d.dot(d)
-                    if kind_i == BODY and is_fixed_solid(self.pt.kind[j]):
-                        r2 = self.c.re_n * self.c.re_n  # out of reach: see the docstring
+                    # a body member takes no pressure from fixed particles: see the docstring
+                    near = r2 < self.c.re_n * self.c.re_n and not (
+                        kind_i == BODY and is_fixed_solid(self.pt.kind[j]))
                     if ti.static(self.gradient == "constraint"):
-                        if r2 < self.c.re_n * self.c.re_n:
+                        if near:
                             e = d * (self.c.re_n / (r2 * ti.sqrt(r2)))
                             weighted_p += self.pt.p[j] * e
                             weighted += e
                     else:
-                        if r2 < self.c.re_n * self.c.re_n and self.pt.kind[j] <= WALL:
+                        if near and self.pt.kind[j] <= WALL:
                             e = d * (weight(ti.sqrt(r2), self.c.re_n) / r2)
                             p_min = ti.min(p_min, self.pt.p[j])
                             weighted_p += self.pt.p[j] * e

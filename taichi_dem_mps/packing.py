@@ -3,23 +3,23 @@
 The packing run holds only the fills (the water joins at t = 0) with the gates standing as walls,
 and stops once the RMS speed of its particles is below ``packing.rest_speed`` (after at least
 ``packing.min_time``), or at ``packing.max_time``. The RMS, not the fastest particle: MPS
-particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses. Its final positions and velocities replace the
-fill particles of the scene's own layout: every run starts from that settled pile with the gates
-gone. The result is cached in a file keyed on everything that shapes it (the walls, gates, fills,
-materials, solver and DEM settings, gravity, the packing settings and this package's source code), so a
-second run reuses it and a changed scene recomputes it.
+particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses.
+Its final positions and velocities replace the fill particles of the scene's own layout: every
+run starts from that settled pile with the gates gone. The result is cached in a file keyed on
+everything that shapes it (the walls, gates, fills, materials, solver and DEM settings, gravity,
+the packing settings and this package's source code), so a second run reuses it and a changed
+scene recomputes it.
 """
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from .checkpoint import write_npz_atomically
 from .geometry import build_layout
 
 
@@ -44,8 +44,9 @@ def code_digest():
 
 def packing_key(scene):
     """Digest of everything the settled pile depends on (not the water, outputs or duration)."""
-    parts = {name: asdict(scene)[name] for name in ("walls", "gates", "fills", "materials", "solver",
-                                                    "dem", "gravity", "packing")}
+    whole = asdict(scene)
+    parts = {name: whole[name] for name in ("walls", "gates", "fills", "materials", "solver", "dem",
+                                            "gravity", "packing")}
     text = json.dumps(parts, sort_keys=True, default=str) + code_digest()
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -85,19 +86,9 @@ def packed_layout(scene, cache_dir, arch="cpu", threads=None, progress=None):
         reused = x.shape == (int(fill.sum()), 2)
     if not reused:
         x, v, t, steps, speed = settle(scene, arch, threads, progress)
-        save_atomically(path, x=x, v=v, time=t, steps=steps, rms_speed=speed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_npz_atomically(path, {"x": x, "v": v, "time": t, "steps": steps, "rms_speed": speed})
     layout.x[fill] = x
     layout.v[fill] = v
     return PackingResult(layout, key, reused, t, steps, speed)
 
-
-def save_atomically(path, **arrays):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

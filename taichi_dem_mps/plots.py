@@ -53,12 +53,12 @@ def plot_rebounds(path, t, height, apex_t, apex_h, target):
     finish(fig, ax, path, "t (s)", "height above first touch (mm)", "upper right")
 
 
-def plot_gauges(path, t, etas, labels, title=""):
-    """Water-surface elevation against time at each gauge (one line per gauge or per scene)."""
+def plot_gauges(path, lines, title=""):
+    """Water-surface elevation against time: ``lines`` of (label, t, eta), one per gauge or per
+    scene."""
     fig, ax = plt.subplots(figsize=(8, 3.8))
-    for eta, label in zip(etas, labels):
-        ax.plot(t if np.ndim(t[0]) == 0 else t[labels.index(label)], 1e3 * np.asarray(eta), "-", lw=1.2,
-                label=label)
+    for label, t, eta in lines:
+        ax.plot(t, 1e3 * np.asarray(eta), "-", lw=1.2, label=label)
     ax.axhline(0.0, color="k", lw=0.6)
     if title:
         ax.set_title(title)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MAX_RECORDS, ConfigError, check_run_size, load_scene
+from .config import MAX_RECORDS, PRESETS, ConfigError, check_run_size, load_scene
 from .failures import SimulationFailure
 from .interrupts import Interrupted, StopOnSignal
 
@@ -41,7 +41,7 @@ def parse_args(argv):
     step = ap.add_mutually_exclusive_group()
     step.add_argument("--dt", type=float, help="fixed time step (s)")
     step.add_argument("--courant", type=float, help="time step from this Courant number")
-    ap.add_argument("--preset", choices=("fast", "balanced", "paper"),
+    ap.add_argument("--preset", choices=tuple(PRESETS),
                     help="a bundle of the accuracy knobs (config.PRESETS); --dt, --courant, --precision still win")
     ap.add_argument("--precision", choices=("float32", "float64"))
     ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
@@ -284,17 +284,19 @@ def write_series(folder, recorder, rows):
 
 
 def report_landslide(sim, folder, series, recorders):
-    """Gauge plot and crests, the slide at entry, the deposit, and Heller & Hager's estimate."""
+    """Gauge plot and crests, the slide at entry, the deposit, and Heller & Hager's estimate
+    (``recorders``: {name: recorder})."""
     from .diagnostics import deposit, first_crest
     from .plots import plot_gauges
     from .references import heller_hager_wave_height
     out = sim.scene.output
     report = {}
     if "gauges" in series:
-        rec = next(r for r in recorders if r.name == "gauges")
+        rec = recorders["gauges"]
         data = np.array(series["gauges"])
         t = data[:, 0]
-        plot_gauges(folder / "gauges.png", t, data[:, 1:].T, list(rec.header[1:]), sim.scene.name)
+        plot_gauges(folder / "gauges.png", [(name, t, data[:, 1 + k]) for k, name in enumerate(rec.header[1:])],
+                    sim.scene.name)
         report["gauges"] = {}
         for k, name in enumerate(rec.header[1:]):
             eta = data[:, 1 + k]
@@ -305,7 +307,7 @@ def report_landslide(sim, folder, series, recorders):
                                       "min_elevation_m": float(eta.min()),
                                       "max_wave_height_m": float(eta.max() - eta.min())}
     if "slide" in series:
-        rec = next(r for r in recorders if r.name == "slide")
+        rec = recorders["slide"]
         snap = sim.particles.snapshot()
         report["deposit"] = deposit(snap, rec.solid)
         entry = report["entry"] = rec.entry(series["slide"])
@@ -324,8 +326,9 @@ def report_landslide(sim, folder, series, recorders):
     return report
 
 
-def report_series(sim, folder, series, recorders=()):
-    """Plots and figures of merit for the series a scene records."""
+def report_series(sim, folder, series, recorders):
+    """Plots and figures of merit for the series a scene records (by its ``recorders``)."""
+    recorders = {r.name: r for r in recorders}
     from .plots import plot_bottom_pressure, plot_front  # matplotlib: only once a run has ended
     from .references import front_error
     out = sim.scene.output
@@ -348,7 +351,7 @@ def report_series(sim, folder, series, recorders=()):
         last = t >= t[-1] - 1.0
         report["p_bottom_mean_last_second"] = float(p[last].mean())
         report["rho_g_h"] = rho * g * h
-        report["p_bottom_hydrostatic"] = next(r for r in recorders if r.name == "bottom_pressure").hydrostatic
+        report["p_bottom_hydrostatic"] = recorders["bottom_pressure"].hydrostatic
     if "body_height" in series:
         from .dem import RESTITUTION_TARGET
         from .diagnostics import rebounds
@@ -377,7 +380,7 @@ def start_from_packing(scene, args):
 
     def report(t, speed):
         if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, fastest solid particle {speed:7.4f} m/s ")
+            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, RMS speed of the pile {speed:7.4f} m/s ")
             sys.stderr.flush()
 
     cache = args.cache if args.cache is not None else CACHE_DIR

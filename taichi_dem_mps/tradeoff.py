@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import SCENES_DIR
-from .scene import REPO_RENDERS
+from .scene import CACHE_DIR
 
 # (label, scene, {table: {key: value}}); the landslide's first variant is its reference.
 DAM = [
@@ -54,8 +54,8 @@ def toml_value(v):
     return json.dumps(v) if isinstance(v, str) else repr(v)
 
 
-def variant_file(folder, label, base, changes, duration):
-    """A scene file that lays ``changes`` over scenes/``base``.toml."""
+def variant_file(folder, index, base, changes, duration):
+    """A scene file, variant_<index>.toml, that lays ``changes`` over scenes/``base``.toml."""
     lines = [f'base = "{(SCENES_DIR / base).as_posix()}"', f"duration = {duration!r}"]
     if "preset" in changes:
         lines.append(f'preset = "{changes["preset"]}"')
@@ -64,17 +64,17 @@ def variant_file(folder, label, base, changes, duration):
             continue
         lines.append(f"[{table}]")
         lines += [f"{k} = {toml_value(v)}" for k, v in values.items()]
-    path = folder / f"{abs(hash(label))}.toml"
+    path = folder / f"variant_{index}.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def run_variant(folder, label, base, changes, duration, cache):
+def run_variant(folder, index, label, base, changes, duration):
     from .scene import main as run_scene
-    path = variant_file(folder, label, base, changes, duration)
+    path = variant_file(folder, index, base, changes, duration)
     out = folder / path.stem
     code = run_scene([str(path), "--out", str(out), "--no-video", "--quiet", "--threads", "1",
-                      "--cache", str(cache)])
+                      "--cache", str(CACHE_DIR)])
     if code != 0:
         return {"label": label, "failed": f"exit {code}"}
     summary = json.loads((out / "summary.json").read_text())
@@ -153,9 +153,8 @@ def bench_tradeoff(args):
         slide_variants += [v for v in FULL_EXTRA if v[1] != "dam_break"]
     with tempfile.TemporaryDirectory(prefix="tdm-tradeoff-") as tmp:
         folder = Path(tmp)
-        cache = REPO_RENDERS / ".cache"
-        dam = [run_variant(folder, *v, DAM_DURATION, cache) for v in dam_variants]
-        slides = [run_variant(folder, *v, SLIDE_DURATION, cache) for v in slide_variants]
+        dam = [run_variant(folder, k, *v, DAM_DURATION) for k, v in enumerate(dam_variants)]
+        slides = [run_variant(folder, len(dam) + k, *v, SLIDE_DURATION) for k, v in enumerate(slide_variants)]
     score_slides(slides)
     table = write_outputs(args.out, dam, slides)
     print(table)

@@ -1,6 +1,7 @@
 """A scene the program cannot run stops with one clear message naming the key, exit code 2,
 no traceback, and nothing written."""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -52,7 +53,7 @@ CASES = {
 def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
     (old, new), needle = CASES[case]
     path = write_mutated(tmp_path, "dam_break", old, new)
-    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
+    with pytest.raises(ConfigError, match=re.escape(needle)):
         load_scene(path)
 
 

@@ -3,6 +3,7 @@ fluid, the gauges' method, the first-crest rule, and the packing cache (reused, 
 when the scene changes)."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -100,7 +101,7 @@ def test_packing_cache_is_reused_and_invalidated(tmp_path):
     ({"box": [[0.0, 0.0], [0.1, 0.2]], "material": "sediment"}, "solid_particles: missing"),
 ])
 def test_bad_fills_are_refused(fill, needle):
-    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ConfigError, match=re.escape(needle)):
         build_layout(tank(fill))
 
 
@@ -144,3 +145,11 @@ def test_heller_hager_matches_a_hand_calculation():
     assert P == pytest.approx(F * S ** 0.5 * M ** 0.25 * math.cos(math.radians(120 / 7)) ** 0.5)
     assert H_M == pytest.approx(5 / 9 * P ** 0.8 * 0.1)
     assert x_M < 1.275 and H == pytest.approx(0.75 * (P * 12.75 ** (-1 / 3)) ** 0.8 * 0.1)
+
+
+@pytest.mark.parametrize("output, needle", [({"gauges": {"level": 0.1}}, "output.gauges.x: missing"),
+                                            ({"slide": {"level": 0.1}}, "output.slide.slope: missing")])
+def test_an_output_table_without_a_required_key_is_refused(output, needle):
+    fill = {"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"}
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        scene_from_dict({**tank_dict(fill), "output": output})
