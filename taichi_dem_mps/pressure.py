@@ -59,6 +59,7 @@ class PressureSolver:
         self.d = ti.field(real, n)
         self.Ad = ti.field(real, n)
         self.xh = ti.field(real, n)  # the one-kernel solver's split-system unknown
+        self.rows = ti.field(ti.i32, n)  # the one-kernel solver's unknown rows (list_unknown_rows)
         self.t = ti.field(real, n)
         self.sums = ti.Vector.field(3, real, ())
         self.last_iterations = 0
@@ -163,24 +164,37 @@ class PressureSolver:
         return ti.Vector([r * z, r * r])
 
     @ti.func
-    def dot(self, a: ti.template(), b: ti.template()):
-        s = 0.0
+    def list_unknown_rows(self) -> ti.i32:
+        """The unknown rows in index order into ``rows``; returns their count. The other rows
+        (dummies, free surface: a third to a half of the store) hold p = 0 and stay zero in every
+        vector of the split system, so the serial solve visits only these."""
+        m = 0
         for i in range(self.pt.n_particles):
+            if self.unknown[i]:
+                self.rows[m] = i
+                m += 1
+        return m
+
+    @ti.func
+    def dot(self, a: ti.template(), b: ti.template(), m):
+        s = 0.0
+        for k in range(m):
+            i = self.rows[k]
             s += a[i] * b[i]
         return s
 
     @ti.func
-    def forward_sweep(self, v: ti.template()):
+    def forward_sweep(self, v: ti.template(), m):
         """v <- (D/w + L)^-1 v, in place (row i reads only the rows before it)."""
-        for i in range(self.pt.n_particles):
+        for k in range(m):
+            i = self.rows[k]
             v[i] = (v[i] - self.lower_times(i, v)) * SSOR_OMEGA / self.diag[i]
 
     @ti.func
-    def backward_sweep(self, v: ti.template(), out: ti.template()):
+    def backward_sweep(self, v: ti.template(), out: ti.template(), m):
         """out <- (D/w + U)^-1 v."""
-        n = self.pt.n_particles
-        for k in range(n):
-            i = n - 1 - k
+        for k in range(m):
+            i = self.rows[m - 1 - k]
             out[i] = (v[i] - self.upper_times(i, out)) * SSOR_OMEGA / self.diag[i]
 
     # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
@@ -197,54 +211,60 @@ class PressureSolver:
         out = ti.Vector([0.0, 0.0, 0.0])
         ti.loop_config(serialize=True)
         for _ in range(1):
-            n = self.pt.n_particles
+            n = self.list_unknown_rows()
             w = SSOR_OMEGA
             scale = (2.0 - w) / w / w  # N^-1 = (2 - w)/w D/w: the split system's preconditioner
-            for i in range(n):
+            for k in range(n):
+                i = self.rows[k]
                 self.r[i] = self.b[i] - self.row_times(i, self.pt.p)
                 self.t[i] = self.b[i]
                 self.xh[i] = 0.0
-            self.forward_sweep(self.r)
-            self.forward_sweep(self.t)
-            bb = self.dot(self.t, self.t)
-            for i in range(n):
+            self.forward_sweep(self.r, n)
+            self.forward_sweep(self.t, n)
+            bb = self.dot(self.t, self.t, n)
+            for k in range(n):
+                i = self.rows[k]
                 self.z[i] = scale * self.diag[i] * self.r[i]
                 self.d[i] = self.z[i]
-            rz = self.dot(self.r, self.z)
-            rr = self.dot(self.r, self.r)
+            rz = self.dot(self.r, self.z, n)
+            rr = self.dot(self.r, self.r, n)
             target = tol * tol * ti.max(bb, 1e-300)
             it = 0
+            beta = 0.0  # d = z + beta d is folded into the next backward sweep's visit of row i
             while rr > target and it < max_iterations:
-                self.backward_sweep(self.d, self.t)
-                for i in range(n):
-                    self.Ad[i] = self.d[i] + (1.0 - 2.0 / w) * self.diag[i] * self.t[i]
-                self.forward_sweep(self.Ad)
+                # t = (D/w + U)^-1 d, then Ad = t + (D/w + L)^-1 (d + (1 - 2/w) D t): the split
+                # system's product, with d's update and Ad's two terms folded into the sweeps
+                for k in range(n):
+                    i = self.rows[n - 1 - k]
+                    di = self.z[i] + beta * self.d[i]
+                    self.d[i] = di
+                    self.t[i] = (di - self.upper_times(i, self.t)) * w / self.diag[i]
                 dad = 0.0
-                for i in range(n):
-                    self.Ad[i] += self.t[i]
-                    dad += self.d[i] * self.Ad[i]
+                for k in range(n):
+                    i = self.rows[k]
+                    v = self.d[i] + (1.0 - 2.0 / w) * self.diag[i] * self.t[i]
+                    self.Ad[i] = (v - self.lower_times(i, self.Ad)) * w / self.diag[i]
+                    dad += self.d[i] * (self.Ad[i] + self.t[i])
                 if dad <= 0:
                     break
                 alpha = rz / dad
                 rr = 0.0
-                for i in range(n):
+                rz_new = 0.0
+                for k in range(n):
+                    i = self.rows[k]
                     self.xh[i] += alpha * self.d[i]
-                    r = self.r[i] - alpha * self.Ad[i]
+                    r = self.r[i] - alpha * (self.Ad[i] + self.t[i])
                     self.r[i] = r
                     rr += r * r
+                    z = scale * self.diag[i] * r
+                    self.z[i] = z
+                    rz_new += r * z
                 it += 1
-                if rr > target:
-                    rz_new = 0.0
-                    for i in range(n):
-                        z = scale * self.diag[i] * self.r[i]
-                        self.z[i] = z
-                        rz_new += self.r[i] * z
-                    beta = rz_new / rz
-                    rz = rz_new
-                    for i in range(n):
-                        self.d[i] = self.z[i] + beta * self.d[i]
-            self.backward_sweep(self.xh, self.t)
-            for i in range(n):
+                beta = rz_new / rz
+                rz = rz_new
+            self.backward_sweep(self.xh, self.t, n)
+            for k in range(n):
+                i = self.rows[k]
                 self.pt.p[i] += self.t[i]
             out = ti.Vector([it, rr, bb])
         return out
