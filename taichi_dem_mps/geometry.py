@@ -162,9 +162,24 @@ def build_layout(scene, packing=False):
         bs.append(np.full(mask.sum(), -1, dtype=np.int32))
         fs.append(np.full(mask.sum(), -1, dtype=np.int32))
     walls = list(scene.walls) + (list(scene.gates) if packing else [])
-    return Layout(np.concatenate(xs), np.concatenate(ks), np.concatenate(ms), np.concatenate(bs),
-                  materials, lower, upper, np.concatenate(fs), len(clast_material),
-                  wall_segments=edges_of(walls))
+    x = np.concatenate(xs)
+    order = spatial_order(x, l0)
+    return Layout(x[order], np.concatenate(ks)[order], np.concatenate(ms)[order],
+                  np.concatenate(bs)[order], materials, lower, upper, np.concatenate(fs)[order],
+                  len(clast_material), wall_segments=edges_of(walls))
+
+
+def spatial_order(x, l0):
+    """Particle order: the even lattice columns left to right, then the odd ones, each column
+    bottom to top. Taichi's CPU loops hand each thread one contiguous slice of the index range,
+    so with the kinds stored in blocks (fluid, then walls and dummies) one of two threads got the
+    cheap wall rows: 2 threads ran a landslide step 1.1x faster than 1; columns left to right
+    gave 1.23x, even-then-odd columns 1.37x (each half of the range then spans the whole tank;
+    the SSOR sweeps of the pressure solve take 6 % more iterations in that order; bench notes in
+    README). Depends only on position, so the fill particles keep the same order in the
+    packing's layout and the run's."""
+    column = np.round(x[:, 0] / l0).astype(np.int64)
+    return np.lexsort((x[:, 1], column, column % 2))
 
 
 def edges_of(regions):
