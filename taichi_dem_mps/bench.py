@@ -101,6 +101,21 @@ def bench_dem(args):
             dem_s / wall, calls, sim.dt_min, float(sim.mps.u_max[None]))), flush=True)
 
 
+THREADS_HELP = "CPU threads per run: 1 (default, repeatable) or 'all' (every core, what a plain run uses)"
+
+
+def threads_option(text):
+    if text == "all":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive whole number or 'all', got {text!r}")
+    return value
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.bench")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -120,6 +135,7 @@ def main(argv=None):
     trade = sub.add_parser("tradeoff", help="wall time against error over the accuracy knobs (tradeoff.py)")
     trade.add_argument("--full", action="store_true", help="also l0 = 0.005 and the paper preset (long)")
     trade.add_argument("--out", type=Path, default=REPO_RENDERS / "tradeoff")
+    trade.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
     presets = sub.add_parser("presets", help="each preset on the four landslides: wall time and crest against paper")
     presets.add_argument("--scenes", nargs="+", default=list(LANDSLIDES), choices=LANDSLIDES)
     presets.add_argument("--presets", nargs="+", default=list(BENCH_VARIANTS), choices=BENCH_VARIANTS,
@@ -127,6 +143,7 @@ def main(argv=None):
     presets.add_argument("--duration", type=float, default=5.0)
     presets.add_argument("--rerun", action="store_true", help="run again what args.out/runs/ holds")
     presets.add_argument("--out", type=Path, default=REPO_RENDERS / "presets")
+    presets.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
     return 0

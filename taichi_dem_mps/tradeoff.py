@@ -69,15 +69,16 @@ def variant_file(folder, name, base, changes, duration):
     return path
 
 
-def run_variant(folder, name, label, base, changes, duration, reuse=False):
+def run_variant(folder, name, label, base, changes, duration, reuse=False, threads=1):
     """Runs one variant into folder/<name>/ and reads its row; with ``reuse``, a finished run
-    of at least ``duration`` already there is read instead."""
+    of at least ``duration`` on as many ``threads`` already there is read instead. One thread
+    (the default) makes a run repeatable; None: all cores."""
     from .scene import main as run_scene
     path = variant_file(folder, name, base, changes, duration)
     out = folder / path.stem
-    if not (reuse and finished(out, duration)):
-        code = run_scene([str(path), "--out", str(out), "--no-video", "--quiet", "--threads", "1",
-                          "--cache", str(CACHE_DIR), "--force"])
+    if not (reuse and finished(out, duration, threads)):
+        code = run_scene([str(path), "--out", str(out), "--no-video", "--quiet", "--cache", str(CACHE_DIR),
+                          "--force"] + ([] if threads is None else ["--threads", str(threads)]))
         if code != 0:
             return {"label": label, "failed": f"exit {code}"}
     return read_run(out, label, base)
@@ -87,7 +88,8 @@ def read_run(out, label, base):
     """A finished run's row: counts, steps, times, and its error or gauge series."""
     summary = json.loads((out / "summary.json").read_text())
     row = {"label": label, "scene": base, "particles": sum(summary["particles"][k] for k in ("water", "sediment", "body")),
-           "steps": summary["steps"], "wall_time_s": summary["wall_time_s"], "cpu_time_s": summary["cpu_time_s"]}
+           "steps": summary["steps"], "wall_time_s": summary["wall_time_s"], "cpu_time_s": summary["cpu_time_s"],
+           "threads": summary.get("threads") or "all"}
     if "front_rms_relative_error" in summary:
         row["error"] = summary["front_rms_relative_error"]
         row["error_kind"] = "front RMS vs Martin & Moyce"
@@ -98,14 +100,16 @@ def read_run(out, label, base):
     return row
 
 
-def finished(out, duration):
-    """Whether out/ holds a run of at least ``duration`` made by this package's source."""
+def finished(out, duration, threads):
+    """Whether out/ holds a run of at least ``duration`` on ``threads`` made by this package's
+    source."""
     from .packing import code_digest
     path = out / "summary.json"
     if not path.is_file():
         return False
     summary = json.loads(path.read_text())
-    return summary["simulated_time_s"] >= duration - 1e-9 and summary.get("code_digest") == code_digest()[:16]
+    return (summary["simulated_time_s"] >= duration - 1e-9 and summary.get("code_digest") == code_digest()[:16]
+            and summary.get("threads") == threads)
 
 
 def score_slides(rows, ref=None):
@@ -183,8 +187,9 @@ def bench_tradeoff(args):
         slide_variants += [v for v in FULL_EXTRA if v[1] != "dam_break"]
     with tempfile.TemporaryDirectory(prefix="tdm-tradeoff-") as tmp:
         folder = Path(tmp)
-        dam = [run_variant(folder, f"variant_{k}", *v, DAM_DURATION) for k, v in enumerate(dam_variants)]
-        slides = [run_variant(folder, f"variant_{len(dam) + k}", *v, SLIDE_DURATION)
+        dam = [run_variant(folder, f"variant_{k}", *v, DAM_DURATION, threads=args.threads)
+               for k, v in enumerate(dam_variants)]
+        slides = [run_variant(folder, f"variant_{len(dam) + k}", *v, SLIDE_DURATION, threads=args.threads)
                   for k, v in enumerate(slide_variants)]
     score_slides(slides)
     table = write_outputs(args.out, dam, slides)
@@ -214,7 +219,7 @@ def calm_noise(row):
     return float(np.sqrt(np.mean(eta[t <= CALM_UNTIL] ** 2)))
 
 
-def preset_rows(folder, scenes, variants, duration, reuse):
+def preset_rows(folder, scenes, variants, duration, reuse, threads=1):
     """One row per (scene, variant), run into folder/<scene>-<variant>/; each row scored against
     its scene's paper and fine rows (when run): crest_error and error against paper (the
     issue's targets), crest_vs_fine and error_vs_fine against fine."""
@@ -224,7 +229,7 @@ def preset_rows(folder, scenes, variants, duration, reuse):
         for variant in variants:
             changes = FINE if variant == "fine" else {"preset": variant}
             row = run_variant(folder, f"{scene}-{variant}", f"{scene} {variant}", scene, changes,
-                              duration, reuse)
+                              duration, reuse, threads)
             row.update(scene=scene, preset=variant)
             if "gauge" in row:
                 row["calm_noise_m"] = calm_noise(row)
@@ -254,7 +259,7 @@ def preset_verdict(row):
 def write_preset_outputs(target, rows, duration):
     from .plots import plt
     target.mkdir(parents=True, exist_ok=True)
-    write_csv(target / "presets.csv", rows, ("label", "scene", "preset", "steps", "wall_time_s", "cpu_time_s",
+    write_csv(target / "presets.csv", rows, ("label", "scene", "preset", "threads", "steps", "wall_time_s", "cpu_time_s",
                                              "calm_noise_m", "first_crest_m", "crest_error", "error",
                                              "crest_vs_fine", "error_vs_fine", "failed"))
     lines = [f"| scene | preset | steps | wall (CPU) time (s) | eta RMS before the wave (mm) | first crest (mm) | "
@@ -287,12 +292,13 @@ def write_preset_outputs(target, rows, duration):
 
 
 def bench_presets(args):
-    """``python -m taichi_dem_mps.bench presets``: each preset on each landslide scene, one
-    thread, into args.out/runs/ (kept: a finished run of the same source is reused unless
-    --rerun)."""
+    """``python -m taichi_dem_mps.bench presets``: each preset on each landslide scene, on
+    --threads (1 by default), into args.out/runs/ (kept: a finished run of the same source and
+    thread count is reused unless --rerun)."""
     runs = args.out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
-    rows = preset_rows(runs, args.scenes, args.presets, args.duration, reuse=not args.rerun)
+    rows = preset_rows(runs, args.scenes, args.presets, args.duration, reuse=not args.rerun,
+                       threads=args.threads)
     table = write_preset_outputs(args.out, rows, args.duration)
     print(table)
     print(f"-> {args.out}")

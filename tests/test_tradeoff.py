@@ -38,7 +38,7 @@ def test_preset_table_scores_against_paper_and_fine(tmp_path, monkeypatch):
     scene's paper and fine rows, and the table and plot are written."""
     scale = {"paper": 1.0, "balanced": 1.04, "fast": 0.8, "fine": 0.9}
 
-    def made(folder, name, label, scene, changes, duration, reuse):
+    def made(folder, name, label, scene, changes, duration, reuse, threads):
         variant = name.split("-")[1]
         return gauge_row(variant, scale[variant], 10.0)
 
