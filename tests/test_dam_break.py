@@ -66,7 +66,8 @@ def test_surge_front_rms_error_within_10_percent(dam_run):
 
 def test_jet_up_the_far_wall_flies_and_falls_back(dam_run):
     """The runup jet at the far wall rises above the 0.8 m walls (open air above the tank, not
-    an escape), and the run goes on to its end. Measured: 1.25 m at 0.70 s."""
+    an escape), and the run goes on to its end. Measured: a droplet at the jet's tip to 1.50 m
+    at 0.90 s."""
     assert dam_run.sim.t >= dam_run.scene.duration - 1e-9
     assert dam_run.highest > 0.8, f"highest water {dam_run.highest:.2f} m"
 
@@ -77,4 +78,9 @@ def test_no_nan_count_conserved_nothing_escapes(dam_run):
     water = snap["kind"] == WATER
     assert water.sum() == (sim.layout.kind == WATER).sum()
     x = snap["x"][water]
-    assert (x[:, 0] > 0).all() and (x[:, 0] < 1.0).all() and (x[:, 1] > 0).all()
+    # Inside the walls (scenes/dam_break.toml): the floor, and the side walls below their 0.8 m
+    # top. Above the top a droplet is in flight: measured, one from the runup jet crosses the
+    # far wall's crest (x = 1.005 m, y = 0.81 m at 1 s), never past the wall's back (1.1 m).
+    in_walls = (x[:, 1] <= 0) | ((x[:, 1] < 0.8) & ((x[:, 0] <= 0) | (x[:, 0] >= 1.0)))
+    assert not in_walls.any(), x[in_walls]
+    assert ((x[:, 0] > -0.1) & (x[:, 0] < 1.1)).all()
