@@ -5,9 +5,11 @@ serial loop inside a kernel: there are few cells (O(N / particles-per-cell)), fa
 particles. Each particle then gets an explicit list of the particles within ``radius``; every
 stage reads that list and applies its own, smaller cut-off.
 
-Cells are ``radius`` wide, so any pair within ``radius`` lies in the same or an adjacent cell.
-Particles outside the grid are clamped into the edge cells: clamping never increases the
-cell-index distance of two particles, so no pair is lost (escapes are caught elsewhere).
+Cells are ``radius / SPAN`` wide, so any pair within ``radius`` lies within SPAN cells of each
+other in x and in y. Particles outside the grid are clamped into the edge cells: clamping never
+increases the cell-index distance of two particles, so no pair is lost (escapes are caught
+elsewhere). The cells of one grid row are consecutive in the sorted order, so the candidates of
+a particle are 2 SPAN + 1 contiguous runs of it, read from a copy of the positions in that order.
 """
 
 import math
@@ -15,7 +17,13 @@ import math
 import taichi as ti
 
 from .failures import SimulationFailure
-from .particles import DUMMY, REMOVED
+from .particles import DIM, DUMMY, REMOVED
+
+# Cells per list radius. At 1 (3 x 3 cells of 3.1 l0) a particle tests ~86 candidates for its ~29
+# neighbours, at 2 (5 x 5 cells) ~60. Measured on sediment_fluid at the fast preset, 1 thread,
+# 800 steps: 0.97 s at 2 against 1.13 s at 1 and 0.95 s at 3 (1.52 s before the runs and the
+# sorted copy of the positions).
+SPAN = 2
 
 
 @ti.data_oriented
@@ -25,8 +33,9 @@ class CellList:
         self.radius = float(radius)
         self.max_neighbours = int(max_neighbours)
         self.lower = ti.Vector([float(lower[0]), float(lower[1])])
-        self.nx = max(1, int(math.ceil((upper[0] - lower[0]) / radius)))
-        self.ny = max(1, int(math.ceil((upper[1] - lower[1]) / radius)))
+        self.cell = self.radius / SPAN
+        self.nx = max(1, int(math.ceil((upper[0] - lower[0]) / self.cell)))
+        self.ny = max(1, int(math.ceil((upper[1] - lower[1]) / self.cell)))
         n = particles.n_particles
         n_cells = self.nx * self.ny
         self.cell_of = ti.field(ti.i32, n)
@@ -34,6 +43,7 @@ class CellList:
         self.cell_start = ti.field(ti.i32, n_cells + 1)
         self.cell_fill = ti.field(ti.i32, n_cells)
         self.sorted = ti.field(ti.i32, n)
+        self.sorted_x = ti.Vector.field(DIM, particles.real, n)
         self.nbr = ti.field(ti.i32, (n, self.max_neighbours))
         self.nbr_count = ti.field(ti.i32, n)
         self.overflow = ti.field(ti.i32, ())
@@ -44,7 +54,7 @@ class CellList:
 
     @ti.func
     def cell_coords(self, x):
-        c = ti.floor((x - self.lower) / self.radius, ti.i32)
+        c = ti.floor((x - self.lower) / self.cell, ti.i32)
         return ti.Vector([ti.math.clamp(c[0], 0, self.nx - 1), ti.math.clamp(c[1], 0, self.ny - 1)])
 
     @ti.kernel
@@ -73,6 +83,7 @@ class CellList:
             if cid >= 0:
                 slot = ti.atomic_add(self.cell_fill[cid], 1)
                 self.sorted[slot] = i
+                self.sorted_x[slot] = self.particles.x[i]
         # pass 4: every non-dummy particle's neighbours within the radius
         r2 = self.radius * self.radius
         close2 = self.close_radius * self.close_radius
@@ -84,22 +95,22 @@ class CellList:
             if kind != DUMMY and kind != REMOVED:
                 xi = self.particles.x[i]
                 ci = self.cell_coords(xi)
-                for dx, dy in ti.ndrange((-1, 2), (-1, 2)):
-                    cx = ci[0] + dx
+                x_first = ti.max(ci[0] - SPAN, 0)
+                x_last = ti.min(ci[0] + SPAN, self.nx - 1)
+                for dy in range(-SPAN, SPAN + 1):
                     cy = ci[1] + dy
-                    if 0 <= cx < self.nx and 0 <= cy < self.ny:
-                        cid = cy * self.nx + cx
-                        for s in range(self.cell_start[cid], self.cell_start[cid + 1]):
+                    if 0 <= cy < self.ny:
+                        row = cy * self.nx
+                        for s in range(self.cell_start[row + x_first], self.cell_start[row + x_last + 1]):
+                            d = self.sorted_x[s] - xi
+                            dd = d.dot(d)
                             j = self.sorted[s]
-                            if j != i:
-                                d = self.particles.x[j] - xi
-                                dd = d.dot(d)
-                                if dd < r2:
-                                    if count < self.max_neighbours:
-                                        self.nbr[i, count] = j
-                                    count += 1
-                                    if dd < close2:
-                                        close = 1
+                            if dd < r2 and j != i:
+                                if count < self.max_neighbours:
+                                    self.nbr[i, count] = j
+                                count += 1
+                                if dd < close2:
+                                    close = 1
             if count > self.max_neighbours:
                 ti.atomic_max(self.overflow[None], count)
                 count = self.max_neighbours
