@@ -175,28 +175,6 @@ class PressureSolver:
                 m += 1
         return m
 
-    @ti.func
-    def dot(self, a: ti.template(), b: ti.template(), m):
-        s = 0.0
-        for k in range(m):
-            i = self.rows[k]
-            s += a[i] * b[i]
-        return s
-
-    @ti.func
-    def forward_sweep(self, v: ti.template(), m):
-        """v <- (D/w + L)^-1 v, in place (row i reads only the rows before it)."""
-        for k in range(m):
-            i = self.rows[k]
-            v[i] = (v[i] - self.lower_times(i, v)) * SSOR_OMEGA / self.diag[i]
-
-    @ti.func
-    def backward_sweep(self, v: ti.template(), out: ti.template(), m):
-        """out <- (D/w + U)^-1 v."""
-        for k in range(m):
-            i = self.rows[m - 1 - k]
-            out[i] = (v[i] - self.upper_times(i, out)) * SSOR_OMEGA / self.diag[i]
-
     # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
     # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch per
     # solve wins; being serial it can use Gauss-Seidel sweeps (a third of Jacobi's iterations on
@@ -214,20 +192,25 @@ class PressureSolver:
             n = self.list_unknown_rows()
             w = SSOR_OMEGA
             scale = (2.0 - w) / w / w  # N^-1 = (2 - w)/w D/w: the split system's preconditioner
+            # r = (D/w + L)^-1 (b - A p) and t = (D/w + L)^-1 b in one forward pass (row i's raw
+            # residual needs only p), with z = d = N^-1 r and the three dot products
+            bb = 0.0
+            rz = 0.0
+            rr = 0.0
             for k in range(n):
                 i = self.rows[k]
-                self.r[i] = self.b[i] - self.row_times(i, self.pt.p)
-                self.t[i] = self.b[i]
+                raw = self.b[i] - self.row_times(i, self.pt.p)
+                r = (raw - self.lower_times(i, self.r)) * w / self.diag[i]
+                self.r[i] = r
+                t = (self.b[i] - self.lower_times(i, self.t)) * w / self.diag[i]
+                self.t[i] = t
                 self.xh[i] = 0.0
-            self.forward_sweep(self.r, n)
-            self.forward_sweep(self.t, n)
-            bb = self.dot(self.t, self.t, n)
-            for k in range(n):
-                i = self.rows[k]
-                self.z[i] = scale * self.diag[i] * self.r[i]
-                self.d[i] = self.z[i]
-            rz = self.dot(self.r, self.z, n)
-            rr = self.dot(self.r, self.r, n)
+                z = scale * self.diag[i] * r
+                self.z[i] = z
+                self.d[i] = z
+                bb += t * t
+                rz += r * z
+                rr += r * r
             target = tol * tol * ti.max(bb, 1e-300)
             it = 0
             beta = 0.0  # d = z + beta d is folded into the next backward sweep's visit of row i
@@ -262,9 +245,10 @@ class PressureSolver:
                 it += 1
                 beta = rz_new / rz
                 rz = rz_new
-            self.backward_sweep(self.xh, self.t, n)
+            # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
             for k in range(n):
-                i = self.rows[k]
+                i = self.rows[n - 1 - k]
+                self.t[i] = (self.xh[i] - self.upper_times(i, self.t)) * w / self.diag[i]
                 self.pt.p[i] += self.t[i]
             out = ti.Vector([it, rr, bb])
         return out
