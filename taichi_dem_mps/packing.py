@@ -5,30 +5,22 @@ and stops once the RMS speed of its particles is below ``packing.rest_speed`` (a
 ``packing.min_time``), or at ``packing.max_time``. The RMS, not the fastest particle: MPS
 particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses.
 Its final positions and velocities replace the fill particles of the scene's own layout: every
-run starts from that settled pile with the gates gone, whatever its preset (PACKING_PRESET). The
-result is cached in a file keyed on everything that shapes it (the walls, gates, fills,
-materials, the solver and DEM settings it settles with, gravity, the packing settings and this
-package's source code), so a second run reuses it and a changed scene recomputes it.
+run starts from that settled pile with the gates gone. The result is cached in a file keyed on
+everything that shapes it (the walls, gates, fills, materials, solver and DEM settings, gravity,
+the packing settings and this package's source code), so a second run reuses it and a changed
+scene recomputes it.
 """
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
 from .checkpoint import write_npz_atomically
-from .config import PRESETS
 from .geometry import build_layout
-
-# Every run of a scene starts from one pile (SPEC 7), whatever its preset: the pile settles with
-# the balanced preset's knobs (the shipped landslides' own), the run's spacing, precision and
-# everything else. Each preset settling its own pile made the presets' crests differ by how the
-# 25 cobbles happened to settle, not by the preset (cobbles to 5 s, one thread: first crest
-# 10.2 / 26.0 / 35.9 / 9.8 mm for paper / balanced / fast / fine).
-PACKING_PRESET = "balanced"
 
 
 @dataclass
@@ -50,15 +42,9 @@ def code_digest():
     return h.hexdigest()
 
 
-def packing_scene(scene):
-    """The scene as its pile settles: the PACKING_PRESET's solver and DEM knobs."""
-    knobs = PRESETS[PACKING_PRESET]
-    return replace(scene, solver=replace(scene.solver, **knobs["solver"]), dem=replace(scene.dem, **knobs["dem"]))
-
-
 def packing_key(scene):
     """Digest of everything the settled pile depends on (not the water, outputs or duration)."""
-    whole = asdict(packing_scene(scene))
+    whole = asdict(scene)
     parts = {name: whole[name] for name in ("walls", "gates", "fills", "materials", "solver", "dem",
                                             "gravity", "packing")}
     text = json.dumps(parts, sort_keys=True, default=str) + code_digest()
@@ -69,7 +55,6 @@ def settle(scene, arch="cpu", threads=None, progress=None):
     """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the fill
     particles in layout order."""
     from .solver import Simulation
-    scene = packing_scene(scene)
     sim = Simulation(scene, arch=arch, threads=threads, layout=build_layout(scene, packing=True))
     fill = sim.layout.fill >= 0
     p = scene.packing

@@ -8,10 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from taichi_dem_mps.config import PRESETS, ConfigError, load_scene, scene_from_dict
+from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
 from taichi_dem_mps.diagnostics import WaveGauges, first_crest
 from taichi_dem_mps.geometry import build_layout
-from taichi_dem_mps.packing import packed_layout, packing_key, packing_scene
+from taichi_dem_mps.packing import packed_layout, packing_key
 from taichi_dem_mps.particles import BODY, DUMMY, SEDIMENT, WALL, WATER
 from taichi_dem_mps.references import heller_hager_wave_height
 
@@ -88,16 +88,6 @@ def test_packing_cache_is_reused_and_invalidated(tmp_path):
     assert packing_key(tank(fill, rest_speed=0.01)) != first.key
     # the water, duration and outputs do not shape the pile
     assert packing_key(scene_from_dict({**tank_dict(fill), "duration": 9.0})) == first.key
-
-
-@pytest.mark.parametrize("name", ["sediment_fluid", "cobbles"])
-def test_every_preset_starts_from_the_scene_s_one_pile(name):
-    """A run at any preset starts from the pile settled with the balanced knobs, which are the
-    shipped landslides' own; the spacing still makes another pile."""
-    scene = load_scene(name)
-    assert packing_scene(scene) == scene
-    assert {packing_key(load_scene(name, preset)) for preset in PRESETS} == {packing_key(scene)}
-    assert packing_key(scene.with_solver(l0=0.02)) != packing_key(scene)
 
 
 @pytest.mark.parametrize("fill, needle", [
