@@ -96,7 +96,7 @@ def test_landslide_invariants(landslides, name):
 # pile topples into the water, and how fast depends on how the 25 clasts happened to settle
 # behind the gate. Measured on one thread: the packing made before the particle reordering
 # (cbb3766) enters at 1.66 m/s with the code before and after it (0.42 and 0.37 of the estimate);
-# the packings made after it enter at 1.17-1.19 m/s (0.27-0.34). Cobbles are held to the order
+# the packings made after it enter at 1.16-1.19 m/s (0.27-0.41). Cobbles are held to the order
 # of magnitude.
 HELLER_HAGER_FACTOR = {"sediment_fluid": 2.5, "sediment_fluid_cobbles": 2.5,
                        "sediment_fluid_cobbles_gravel": 2.5, "cobbles": 10.0}
