@@ -164,6 +164,16 @@ class PressureSolver:
         return ti.Vector([r * z, r * r])
 
     @ti.func
+    def forward_row(self, i, rhs, v: ti.template()):
+        """Row i of v = (D/w + L)^-1 rhs, the rows before i already swept into v."""
+        return (rhs - self.lower_times(i, v)) * SSOR_OMEGA / self.diag[i]
+
+    @ti.func
+    def backward_row(self, i, rhs, v: ti.template()):
+        """Row i of v = (D/w + U)^-1 rhs, the rows after i already swept into v."""
+        return (rhs - self.upper_times(i, v)) * SSOR_OMEGA / self.diag[i]
+
+    @ti.func
     def list_unknown_rows(self) -> ti.i32:
         """The unknown rows in index order into ``rows``; returns their count. The other rows
         (dummies, free surface: a third to a half of the store) hold p = 0 and stay zero in every
@@ -200,9 +210,9 @@ class PressureSolver:
             for k in range(n):
                 i = self.rows[k]
                 raw = self.b[i] - self.row_times(i, self.pt.p)
-                r = (raw - self.lower_times(i, self.r)) * w / self.diag[i]
+                r = self.forward_row(i, raw, self.r)
                 self.r[i] = r
-                t = (self.b[i] - self.lower_times(i, self.t)) * w / self.diag[i]
+                t = self.forward_row(i, self.b[i], self.t)
                 self.t[i] = t
                 self.xh[i] = 0.0
                 z = scale * self.diag[i] * r
@@ -221,12 +231,12 @@ class PressureSolver:
                     i = self.rows[n - 1 - k]
                     di = self.z[i] + beta * self.d[i]
                     self.d[i] = di
-                    self.t[i] = (di - self.upper_times(i, self.t)) * w / self.diag[i]
+                    self.t[i] = self.backward_row(i, di, self.t)
                 dad = 0.0
                 for k in range(n):
                     i = self.rows[k]
                     v = self.d[i] + (1.0 - 2.0 / w) * self.diag[i] * self.t[i]
-                    self.Ad[i] = (v - self.lower_times(i, self.Ad)) * w / self.diag[i]
+                    self.Ad[i] = self.forward_row(i, v, self.Ad)
                     dad += self.d[i] * (self.Ad[i] + self.t[i])
                 if dad <= 0:
                     break
@@ -248,7 +258,7 @@ class PressureSolver:
             # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
             for k in range(n):
                 i = self.rows[n - 1 - k]
-                self.t[i] = (self.xh[i] - self.upper_times(i, self.t)) * w / self.diag[i]
+                self.t[i] = self.backward_row(i, self.xh[i], self.t)
                 self.pt.p[i] += self.t[i]
             out = ti.Vector([it, rr, bb])
         return out
