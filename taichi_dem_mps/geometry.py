@@ -173,11 +173,10 @@ def spatial_order(x, l0):
     """Particle order: the even lattice columns left to right, then the odd ones, each column
     bottom to top. Taichi's CPU loops hand each thread one contiguous slice of the index range,
     so with the kinds stored in blocks (fluid, then walls and dummies) one of two threads got the
-    cheap wall rows: 2 threads ran a landslide step 1.1x faster than 1; columns left to right
-    gave 1.23x, even-then-odd columns 1.37x (each half of the range then spans the whole tank;
-    the SSOR sweeps of the pressure solve take 6 % more iterations in that order; bench notes in
-    README). Depends only on position, so the fill particles keep the same order in the
-    packing's layout and the run's."""
+    cheap wall rows; in this order each half of the range spans the whole tank (measured at
+    cbb3766: 2 threads 1.1x faster than 1 before, 1.36x after; left-to-right columns 1.23x; the
+    SSOR sweeps take 6 % more iterations; README *Method* has where it stands now). Depends only
+    on position, so the fill particles keep the same order in the packing's layout and the run's."""
     column = np.round(x[:, 0] / l0).astype(np.int64)
     return np.lexsort((x[:, 1], column, column % 2))
 
