@@ -44,7 +44,9 @@ class CellList:
         self.cell_fill = ti.field(ti.i32, n_cells)
         self.sorted = ti.field(ti.i32, n)
         self.sorted_x = ti.Vector.field(DIM, particles.real, n)
-        self.nbr = ti.field(ti.i32, (n, self.max_neighbours))
+        # one column more than the list holds: the branch-free build below writes every
+        # candidate past a full list there
+        self.nbr = ti.field(ti.i32, (n, self.max_neighbours + 1))
         self.nbr_count = ti.field(ti.i32, n)
         self.overflow = ti.field(ti.i32, ())
         # Pairs closer than close_radius are rare; flagging them while the distances are at hand
@@ -88,6 +90,7 @@ class CellList:
         r2 = self.radius * self.radius
         close2 = self.close_radius * self.close_radius
         self.overflow[None] = 0
+        spare = self.max_neighbours
         for i in self.nbr_count:
             count = 0
             close = 0
@@ -105,12 +108,13 @@ class CellList:
                             d = self.sorted_x[s] - xi
                             dd = d.dot(d)
                             j = self.sorted[s]
-                            if dd < r2 and j != i:
-                                if count < self.max_neighbours:
-                                    self.nbr[i, count] = j
-                                count += 1
-                                if dd < close2:
-                                    close = 1
+                            # branch-free: about half the candidates are taken, at random, so a
+                            # branch on it is mispredicted half the time. Every candidate is
+                            # written to the next free slot; a taken one keeps it.
+                            taken = ti.cast(dd < r2, ti.i32) & ti.cast(j != i, ti.i32)
+                            self.nbr[i, ti.min(count, spare)] = j
+                            count += taken
+                            close |= taken & ti.cast(dd < close2, ti.i32)
             if count > self.max_neighbours:
                 ti.atomic_max(self.overflow[None], count)
                 count = self.max_neighbours
