@@ -47,15 +47,17 @@ class Particles:
         self.n_particles = int(n)
         self.real = real
         # state
-        self.x = ti.Vector.field(DIM, real, n)
-        self.v = ti.Vector.field(DIM, real, n)
+        self.x = ti.Vector.field(DIM, real)
+        self.v = ti.Vector.field(DIM, real)
+        ti.root.dense(ti.i, n).place(self.x, self.v)
         self.p = ti.field(real, n)
         self.n = ti.field(real, n)
         self.surface = ti.field(ti.i32, n)
         # material
-        self.kind = ti.field(ti.i32, n)
-        self.rho = ti.field(real, n)
-        self.mu = ti.field(real, n)
+        self.kind = ti.field(ti.i32)
+        self.rho = ti.field(real)
+        self.mu = ti.field(real)
+        ti.root.dense(ti.i, n).place(self.kind, self.rho, self.mu)
         self.body = ti.field(ti.i32, n)
         # scratch
         self.dv = ti.Vector.field(DIM, real, n)
