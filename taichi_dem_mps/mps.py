@@ -102,6 +102,13 @@ class MPSStages:
         self.box_lower = ti.Vector([float(box[0][0]), float(box[0][1])])
         self.box_upper = ti.Vector([float(box[1][0]), float(box[1][1])])
         self.escaped = ti.field(ti.i32, ())
+        # Geometry of each neighbour-list pair at the positions of the pressure stage (written by
+        # compute_number_density, read by the PPE assembly, the dummy pressure and the pressure
+        # gradient, which see the same positions): w(r, re_n) and 1/r (0 for r = 0). Each pair's
+        # square root and division are then taken once a step instead of four times.
+        shape = (particles.n_particles, cells.max_neighbours)
+        self.pair_w = ti.field(particles.real, shape)
+        self.pair_inv_r = ti.field(particles.real, shape)
 
     @ti.func
     def viscous_and_gravity_acceleration(self, i):
@@ -187,7 +194,8 @@ class MPSStages:
 
     @ti.kernel
     def compute_number_density(self, beta: ti.f64):
-        """n*_i and the free-surface flag n*_i < beta n0 (SPEC 5.3)."""
+        """n*_i and the free-surface flag n*_i < beta n0 (SPEC 5.3), and each list pair's
+        geometry for the pressure stage (pair_w, pair_inv_r)."""
         for i in self.pt.x:
             kind = self.pt.kind[i]
             if kind != DUMMY and kind != REMOVED:
@@ -196,12 +204,31 @@ class MPSStages:
                 for k in range(self.cells.nbr_count[i]):
                     d = self.pt.x[self.cells.nbr[i, k]] - xi
                     r2 = d.dot(d)
-                    if r2 < self.c.re_n * self.c.re_n:
-                        n += weight(ti.sqrt(r2), self.c.re_n)
+                    inv_r = 0.0
+                    if r2 > 0:
+                        inv_r = 1.0 / ti.sqrt(r2)
+                    w = 0.0
+                    if r2 < self.c.re_n * self.c.re_n and r2 > 0:
+                        w = self.c.re_n * inv_r - 1.0
+                    self.pair_w[i, k] = w
+                    self.pair_inv_r[i, k] = inv_r
+                    n += w
                 self.pt.n[i] = n
                 self.pt.surface[i] = 1 if n < beta * self.c.n0 else 0
             else:
                 self.pt.surface[i] = 0
+
+    @ti.func
+    def laplacian_weight(self, i, k):
+        """w(r, re_lap) of list pair k of particle i, from the geometry compute_number_density
+        stored."""
+        w = self.pair_w[i, k]
+        if ti.static(self.c.re_lap != self.c.re_n):
+            inv_r = self.pair_inv_r[i, k]
+            w = 0.0
+            if inv_r * self.c.re_lap > 1.0:
+                w = self.c.re_lap * inv_r - 1.0
+        return w
 
     @ti.func
     def outside_box(self, x):
@@ -249,18 +276,18 @@ class MPSStages:
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
                     d = self.pt.x[j] - xi
-                    r2 = d.dot(d)
+                    w = self.pair_w[i, k]
+                    inv_r = self.pair_inv_r[i, k]
                     # a body member takes no pressure from fixed particles: see the docstring
-                    near = r2 < self.c.re_n * self.c.re_n and not (
-                        kind_i == BODY and is_fixed_solid(self.pt.kind[j]))
+                    near = w > 0 and not (kind_i == BODY and is_fixed_solid(self.pt.kind[j]))
                     if ti.static(self.gradient == "constraint"):
                         if near:
-                            e = d * (self.c.re_n / (r2 * ti.sqrt(r2)))
+                            e = d * (self.c.re_n * inv_r * inv_r * inv_r)
                             weighted_p += self.pt.p[j] * e
                             weighted += e
                     else:
                         if near and self.pt.kind[j] <= WALL:
-                            e = d * (weight(ti.sqrt(r2), self.c.re_n) / r2)
+                            e = d * (w * inv_r * inv_r)
                             p_min = ti.min(p_min, self.pt.p[j])
                             weighted_p += self.pt.p[j] * e
                             weighted += e
@@ -287,13 +314,12 @@ class MPSStages:
     def fluid_density_near(self, i, rho_ref):
         """w-weighted mean density of the moving particles within re_n of wall particle i (the
         fluid the wall holds back), rho_ref where there are none."""
-        xi = self.pt.x[i]
         sw = 0.0
         srho = 0.0
         for k in range(self.cells.nbr_count[i]):
             j = self.cells.nbr[i, k]
             if is_moving(self.pt.kind[j]):
-                w = weight((self.pt.x[j] - xi).norm(), self.c.re_n)
+                w = self.pair_w[i, k]
                 sw += w
                 srho += w * self.pt.rho[j]
         rho = rho_ref
@@ -321,8 +347,7 @@ class MPSStages:
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
                     if self.pt.kind[j] == DUMMY:
-                        r = (self.pt.x[j] - xi).norm()
-                        w = weight(r, self.c.re_n)
+                        w = self.pair_w[i, k]
                         val = self.pt.p[i] + rho * self.gravity.dot(self.pt.x[j] - xi)
                         ti.atomic_add(self.pt.dv[j], ti.Vector([w * val, w], dt=self.pt.real))
         for i in self.pt.x:

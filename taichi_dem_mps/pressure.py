@@ -21,7 +21,6 @@ with a Jacobi preconditioner (GPU, large systems).
 import taichi as ti
 
 from .failures import SimulationFailure
-from .mps import weight
 from .particles import DIM, is_moving, takes_pressure
 
 # SSOR relaxation of the one-kernel solver's preconditioner: iterations are flat between 1.3 and
@@ -31,10 +30,11 @@ SSOR_OMEGA = 1.5
 
 @ti.data_oriented
 class PressureSolver:
-    def __init__(self, particles, cells, constants, compressibility, relaxation, tolerance,
+    def __init__(self, particles, cells, mps, constants, compressibility, relaxation, tolerance,
                  max_iterations, reference_density, one_kernel):
         self.pt = particles
         self.cells = cells
+        self.mps = mps  # its pair geometry gives the matrix's weights
         self.c = constants
         self.compressibility = float(compressibility)
         self.relaxation = float(relaxation)
@@ -86,7 +86,6 @@ class PressureSolver:
         inv_dt2 = 1.0 / (dt[None] * dt[None])
         for i in self.unknown:
             if self.unknown[i]:
-                xi = self.pt.x[i]
                 diag = self.compressibility * inv_dt2
                 lower = 0
                 upper = 0
@@ -94,7 +93,7 @@ class PressureSolver:
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
                     if takes_pressure(self.pt.kind[j]):
-                        c = lap * weight((self.pt.x[j] - xi).norm(), self.c.re_lap) / self.pair_density(i, j)
+                        c = lap * self.mps.laplacian_weight(i, k) / self.pair_density(i, j)
                         diag += c
                         if self.unknown[j] and c > 0:
                             slot = lower

@@ -80,7 +80,7 @@ class Simulation:
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
                              s.collision_distance * s.l0, s.collision_restitution, self.box,
                              gradient=s.pressure_gradient)
-        self.pressure = PressureSolver(self.particles, self.cells, self.constants,
+        self.pressure = PressureSolver(self.particles, self.cells, self.mps, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
                                        self.pressure_in_one_kernel(arch))

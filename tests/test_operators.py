@@ -37,6 +37,7 @@ def test_gradient_of_linear_field(precision, form):
     sim.particles.p.from_numpy(p.astype(sim.particles.p.to_numpy().dtype))
     sim.particles.v.fill(0)
     sim.particles.rho.fill(1.0)
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)  # the pairs' geometry
     sim.mps.correct_by_pressure_gradient(sim.dt)  # with dt = 1, rho = 1: v = -grad p
     grad = -sim.particles.v.to_numpy()[interior(sim)]
     err = np.abs(grad - a).max() / np.abs(a).max()
