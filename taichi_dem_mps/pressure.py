@@ -117,18 +117,28 @@ class PressureSolver:
 
     @ti.func
     def lower_times(self, i, v: ti.template()):
-        s = 0.0
-        for k in range(self.n_lower[i]):
-            s += self.off[i, k] * v[self.col[i, k]]
-        return s
+        return self.partial_row_times(i, v, 0, self.n_lower[i])
 
     @ti.func
     def upper_times(self, i, v: ti.template()):
-        s = 0.0
-        last = self.cells.max_neighbours - 1
-        for k in range(self.n_upper[i]):
-            s += self.off[i, last - k] * v[self.col[i, last - k]]
-        return s
+        end = self.cells.max_neighbours
+        return self.partial_row_times(i, v, end - self.n_upper[i], end)
+
+    @ti.func
+    def partial_row_times(self, i, v: ti.template(), first, end):
+        """sum of off[i, k] v[col[i, k]] over first <= k < end, in two interleaved partial sums:
+        one running sum is a chain of dependent multiply-adds, and in the serial sweeps that
+        chain's latency, not the arithmetic, set the pace."""
+        s0 = 0.0
+        s1 = 0.0
+        k = first
+        while k + 1 < end:
+            s0 += self.off[i, k] * v[self.col[i, k]]
+            s1 += self.off[i, k + 1] * v[self.col[i, k + 1]]
+            k += 2
+        if k < end:
+            s0 += self.off[i, k] * v[self.col[i, k]]
+        return s0 + s1
 
     @ti.func
     def row_times(self, i, v: ti.template()):
