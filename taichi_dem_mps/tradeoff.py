@@ -169,7 +169,7 @@ def write_outputs(target, dam, slides):
             ax.plot(r["wall_time_s"], 100 * r["error"], "o", color="tab:red" if r["label"] in front else "tab:blue")
             ax.annotate(r["label"], (r["wall_time_s"], 100 * r["error"]), fontsize=7, xytext=(3, 3),
                         textcoords="offset points")
-        ax.set_xscale("log")
+        log_time_axis(ax)
         ax.set_xlabel("wall time (s)")
         ax.set_ylabel(f"error (%): {rows[0].get('error_kind', '')}" if rows else "error (%)")
         ax.set_title(title + " — red: Pareto front")
@@ -178,6 +178,16 @@ def write_outputs(target, dam, slides):
     fig.savefig(target / "tradeoff.png", dpi=110)
     plt.close(fig)
     return "\n".join(lines)
+
+
+def log_time_axis(ax):
+    """A log x axis with plain-number labels on its major ticks only: within a decade
+    matplotlib's default labelled every minor tick and the labels ran into each other."""
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
 
 
 def bench_tradeoff(args):
