@@ -77,6 +77,7 @@ def drop_clast(sim, n_particles, centre):
     displace_fluid(sim, x, snap, l0)
     # the next step's explicit stage reads the lists of the last search: include the new members
     sim.cells.build()
+    sim.mps.lists_rebuilt()
     return b
 
 

@@ -44,8 +44,14 @@ def test_gradient_of_linear_field(precision, form):
     assert err < 0.05, f"gradient off by {100 * err:.2f} %"
 
 
-def test_viscous_laplacian_of_quadratic_field(precision):
+@pytest.mark.parametrize("path", ["pair viscosity", "uniform viscosity"])
+def test_viscous_laplacian_of_quadratic_field(precision, path):
+    """Both forms of the explicit stage's sum: each pair's viscosity (a fresh build), and mu_i
+    taken out of it (once the number density has found every neighbour of one material)."""
     sim = build(precision)
+    if path == "uniform viscosity":
+        sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+        assert sim.mps.uniform_viscosity.to_numpy()[interior(sim)].all()
     x = sim.layout.x
     nu = 1e-6
     v = np.column_stack([x[:, 0] ** 2 + x[:, 1] ** 2, 3 * x[:, 0] * x[:, 1] - x[:, 1] ** 2])
@@ -82,3 +88,23 @@ def test_lattice_number_density_is_n0(precision):
     assert not surface[interior(sim, margin=3)].any()
     top = np.flatnonzero((sim.layout.kind == WATER) & (sim.layout.x[:, 1] > 0.29))
     assert surface[top].all(), "the top row of the water is the free surface"
+
+
+def test_uniform_viscosity_flag_matches_brute_force():
+    """In the stratified tank (sediment fluid under water) a particle is marked uniform exactly
+    when no moving particle of another viscosity lies within its list radius."""
+    from taichi_dem_mps.config import load_scene
+    from taichi_dem_mps.particles import BODY, SEDIMENT
+    sim = Simulation(load_scene("stratified"))
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    snap = sim.particles.snapshot()
+    x, kind, mu = snap["x"], snap["kind"], snap["mu"]
+    moving = np.isin(kind, (WATER, SEDIMENT, BODY))
+    flag = sim.mps.uniform_viscosity.to_numpy()
+    radius = sim.cells.radius
+    idx = np.flatnonzero(moving)
+    d = np.linalg.norm(x[idx, None, :] - x[None, idx, :], axis=-1)
+    other = (d < radius) & (d > 0) & (mu[idx][None, :] != mu[idx][:, None])
+    expected = ~other.any(axis=1)
+    assert (flag[idx] == expected).all()
+    assert expected.any() and (~expected).any(), "the tank has both kinds of particle"
