@@ -6,6 +6,11 @@ time), ``fig5_gauges.png`` (its fig. 5: the four gauge series on one axis) and `
 (first crest, maximum wave height, deposit and Heller & Hager's estimate of each scene).
 A scene is reused when its folder holds a finished run of at least the asked duration; pass
 ``--rerun`` to run it again.
+
+A landslide's wave depends on how its pile happened to settle, so ``--seeds 0 1 2`` also runs each
+scene from other realisations of its pile (packing.seed; seed k > 0 into ``renders/NAME-seedk/``)
+and reports each scene's first crest over them: every seed's, their mean and spread. The figures
+are drawn from the first seed's runs.
 """
 
 import argparse
@@ -29,27 +34,38 @@ def parse_args(argv):
     ap.add_argument("--duration", type=float, help="simulated time of a fresh run (s; default the scenes' 5 s)")
     ap.add_argument("--rerun", action="store_true", help="run every scene again")
     ap.add_argument("--threads", type=int, help="CPU threads for fresh runs")
-    return ap.parse_args(argv)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
+                    help="pile realisations to run each scene from (packing.seed; default 0)")
+    args = ap.parse_args(argv)
+    if any(seed < 0 for seed in args.seeds) or len(set(args.seeds)) < len(args.seeds):
+        ap.error(f"--seeds: distinct whole numbers >= 0, got {args.seeds}")
+    return args
 
 
-def finished_run(folder, duration):
+def run_folder(renders, name, seed):
+    return renders / (name if seed == 0 else f"{name}-seed{seed}")
+
+
+def finished_run(folder, duration, seed=0):
     path = folder / "summary.json"
     if not path.is_file():
         return None
     summary = json.loads(path.read_text())
     if duration is not None and summary["simulated_time_s"] < duration - 1e-9:
         return None
+    if summary.get("packing", {}).get("seed", 0) != seed:
+        return None
     return summary
 
 
-def run_or_reuse(name, args):
+def run_or_reuse(name, args, seed=0):
     from .scene import main as run_scene
-    folder = args.renders / name
-    summary = None if args.rerun else finished_run(folder, args.duration)
+    folder = run_folder(args.renders, name, seed)
+    summary = None if args.rerun else finished_run(folder, args.duration, seed)
     if summary is not None:
         print(f"{name}: reusing {folder}")
         return summary
-    argv = [name, "--out", str(folder), "--force", "--no-video"]
+    argv = [name, "--out", str(folder), "--force", "--no-video", "--packing-seed", str(seed)]
     if args.duration is not None:
         argv += ["--duration", str(args.duration)]
     if args.threads is not None:
@@ -121,25 +137,52 @@ def comparison(summaries):
     return out
 
 
+def crest_over_seeds(by_seed):
+    """Each scene's first crest from every seed's run, with their mean and sample spread."""
+    out = {}
+    for name in SCENES:
+        crests = {seed: next(iter(runs[name].get("gauges", {}).values()), {}).get("first_crest_height_m")
+                  for seed, runs in by_seed.items()}
+        values = np.array([c for c in crests.values() if c is not None], dtype=np.float64)
+        out[name] = {"first_crest_by_seed_m": crests,
+                     "first_crest_mean_m": float(values.mean()) if values.size else None,
+                     "first_crest_sd_m": float(values.std(ddof=1)) if values.size > 1 else None}
+    return out
+
+
+def mm(metres):
+    return "   --" if metres is None else f"{1e3 * metres:5.1f}"
+
+
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        summaries = [run_or_reuse(name, args) for name in SCENES]
+        by_seed = {seed: {name: run_or_reuse(name, args, seed) for name in SCENES} for seed in args.seeds}
     except (ConfigError, SimulationFailure) as err:
         print(f"error: {err}", file=sys.stderr)
         return 3 if isinstance(err, SimulationFailure) else 2
-    folders = [args.renders / name for name in SCENES]
+    first = args.seeds[0]
+    summaries = [by_seed[first][name] for name in SCENES]
+    folders = [run_folder(args.renders, name, first) for name in SCENES]
     target = args.renders / "compare"
     target.mkdir(parents=True, exist_ok=True)
     draw_fig4(target / "fig4_snapshots.png", folders, summaries)
     draw_fig5(target / "fig5_gauges.png", folders, SCENES)
     table = comparison(summaries)
+    if len(args.seeds) > 1:
+        for name, spread in crest_over_seeds(by_seed).items():
+            table[name].update(spread)
     (target / "compare.json").write_text(json.dumps(table, indent=2))
     for name, row in table.items():
         crest = row["first_crest_height_m"]
         print(f"{name:32s} first crest {1e3 * crest if crest else float('nan'):6.1f} mm   "
               f"deposit centroid x {row['deposit']['centroid_m'][0] if row['deposit'] else float('nan'):6.3f} m   "
               f"{row['steps']} steps, {row['dem_substeps']} DEM substeps each, {row['wall_time_s']:.0f} s wall")
+    if len(args.seeds) > 1:
+        print(f"first crest (mm) over the piles of seeds {', '.join(map(str, args.seeds))}:")
+        for name, row in table.items():
+            crests = "  ".join(map(mm, row["first_crest_by_seed_m"].values()))
+            print(f"{name:32s} {crests}   mean {mm(row['first_crest_mean_m'])}  sd {mm(row['first_crest_sd_m'])}")
     print(f"-> {target}")
     return 0
 

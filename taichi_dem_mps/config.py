@@ -129,6 +129,10 @@ class PackingConfig:
     max_time: float = 2.0  # s; a choice: the landslide piles settle in 0.4-0.8 s (README)
     rest_speed: float = 0.02  # m/s; settled once the fill's RMS speed is below this
     min_time: float = 0.2  # s; never stop before the pile has had time to start moving
+    # 0: the fill settles as drawn. N > 0: another realisation of the same pile, from the fill
+    # displaced by a tiny seeded offset before it settles (packing.jittered_fill). A landslide's
+    # wave depends on how its pile fell, so a few seeds give the spread of an outcome.
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -503,7 +507,8 @@ def _fill(t, path, materials):
 def _packing(table, path="packing"):
     pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
     cfg = _dataclass_table(PackingConfig, table, path, {"max_time": pos, "rest_speed": pos,
-                                                        "min_time": lambda v, p: _number(v, p, minimum=0.0)})
+                                                        "min_time": lambda v, p: _number(v, p, minimum=0.0),
+                                                        "seed": lambda v, p: _number(v, p, minimum=0, integer=True)})
     if cfg.min_time > cfg.max_time:
         raise ConfigError(f"{path}.min_time: must be <= max_time ({cfg.max_time}); got {cfg.min_time}")
     return cfg

@@ -51,11 +51,34 @@ def packing_key(scene):
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+# Largest displacement of a seeded realisation's fill, in l0: far below anything the pile's
+# settling resolves, but the settling is chaotic, so it gives another pile (a choice).
+JITTER = 0.01
+
+
+def jittered_fill(layout, seed, l0):
+    """The packing layout with its fill particles displaced by up to JITTER l0 in x and y, each
+    clast as a whole (its members keep their shape), each fluid particle on its own; drawn from
+    ``seed``. Seed 0 leaves the layout as it is."""
+    if seed == 0:
+        return layout
+    rng = np.random.default_rng(seed)
+    fill = np.flatnonzero(layout.fill >= 0)
+    offset = rng.uniform(-JITTER * l0, JITTER * l0, size=(len(fill), 2))
+    body = layout.body[fill]
+    for b in np.unique(body[body >= 0]):
+        members = body == b
+        offset[members] = offset[np.flatnonzero(members)[0]]
+    layout.x[fill] += offset
+    return layout
+
+
 def settle(scene, arch="cpu", threads=None, progress=None):
     """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the fill
     particles in layout order."""
     from .solver import Simulation
-    sim = Simulation(scene, arch=arch, threads=threads, layout=build_layout(scene, packing=True))
+    layout = jittered_fill(build_layout(scene, packing=True), scene.packing.seed, scene.solver.l0)
+    sim = Simulation(scene, arch=arch, threads=threads, layout=layout)
     fill = sim.layout.fill >= 0
     p = scene.packing
     speed = np.inf

@@ -62,6 +62,8 @@ def parse_args(argv):
     ap.add_argument("--force", action="store_true",
                     help="replace an existing output folder (and start over from an unfinished run)")
     ap.add_argument("--cache", type=Path, help="folder of cached packings (default renders/.cache)")
+    ap.add_argument("--packing-seed", type=int, metavar="N",
+                    help="another realisation of the settled pile (packing.seed; 0: the fill as drawn)")
     ap.add_argument("--final-state", action="store_true",
                     help="also write final_state.npz: every particle's x, v, p, kind, body at the end and x0 at t = 0")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
@@ -92,6 +94,10 @@ def apply_overrides(scene, args):
         scene = scene.with_solver(**changes)
     if positive(args.duration, "--duration") is not None:
         scene = replace(scene, duration=args.duration)
+    if args.packing_seed is not None:
+        if args.packing_seed < 0:
+            raise ConfigError(f"--packing-seed: must be >= 0, got {args.packing_seed}")
+        scene = replace(scene, packing=replace(scene.packing, seed=args.packing_seed))
     if positive(args.checkpoint_every, "--checkpoint-every") is not None:
         scene = replace(scene, output=replace(scene.output, checkpoint_interval=args.checkpoint_every))
     positive(args.fps, "--fps")
@@ -548,7 +554,7 @@ def run(args):
             "code_digest": code_digest()[:16],  # which source made this run (packing.code_digest)
         }
         if packing:
-            summary["packing"] = {"cache_key": packing.key, "reused": packing.reused,
+            summary["packing"] = {"cache_key": packing.key, "seed": scene.packing.seed, "reused": packing.reused,
                                   "settle_time_s": packing.time, "steps": packing.steps,
                                   "rms_solid_speed_m_s": packing.rms_speed}
         summary.update(report_series(sim, work, series, recorders))
