@@ -66,7 +66,8 @@ def test_cli_exits_2_with_a_message_and_writes_nothing(case, tmp_path):
     assert list(tmp_path.iterdir()) == [path], "nothing but the scene file may be left behind"
 
 
-@pytest.mark.parametrize("flag", [["--l0", "0"], ["--dt", "-1e-3"], ["--duration", "nan"]])
+@pytest.mark.parametrize("flag", [["--l0", "0"], ["--dt", "-1e-3"], ["--duration", "nan"],
+                                  ["--packing-seed", "-1"]])
 def test_cli_flags_are_checked(flag, tmp_path):
     out = tmp_path / "out"
     assert_refused(run_cli("dam_break", "--out", out, *flag), flag[0], out)

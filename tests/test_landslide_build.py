@@ -90,6 +90,38 @@ def test_packing_cache_is_reused_and_invalidated(tmp_path):
     assert packing_key(scene_from_dict({**tank_dict(fill), "duration": 9.0})) == first.key
 
 
+def test_packing_seed_settles_another_realisation_of_the_pile(tmp_path):
+    """Seed k > 0 displaces the fill by at most JITTER l0 before it settles (a clast as a whole),
+    the same way every time; it is its own cache entry and settles to another pile."""
+    from taichi_dem_mps.packing import JITTER, jittered_fill
+    fill = {"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment",
+            "clasts": [{"particles": 12, "count": 2, "material": "sediment"}]}
+    scene = tank(fill)
+    drawn = build_layout(scene, packing=True)
+    assert np.array_equal(jittered_fill(build_layout(scene, packing=True), 0, 0.01).x, drawn.x)
+    one = jittered_fill(build_layout(scene, packing=True), 1, 0.01)
+    shift = one.x - drawn.x
+    in_fill = drawn.fill >= 0
+    assert np.abs(shift[~in_fill]).max() == 0
+    assert 0 < np.abs(shift[in_fill]).max() <= JITTER * 0.01
+    for b in range(drawn.n_bodies):
+        members = shift[drawn.body == b]
+        np.testing.assert_allclose(members, np.broadcast_to(members[0], members.shape), rtol=0, atol=1e-15,
+                                   err_msg="a clast moves whole")
+    np.testing.assert_array_equal(jittered_fill(build_layout(scene, packing=True), 1, 0.01).x, one.x)
+    assert not np.array_equal(jittered_fill(build_layout(scene, packing=True), 2, 0.01).x, one.x)
+    plain = packed_layout(scene, tmp_path)
+    seeded = packed_layout(tank(fill, seed=1), tmp_path)
+    assert seeded.key != plain.key and not seeded.reused
+    assert not np.array_equal(seeded.layout.x, plain.layout.x)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_packing_seed_must_be_a_whole_number(bad):
+    with pytest.raises(ConfigError, match=re.escape("packing.seed")):
+        tank({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"}, seed=bad)
+
+
 @pytest.mark.parametrize("fill, needle", [
     ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 500, "material": "sediment"}, "has room for"),
     ({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 20,
