@@ -2,7 +2,7 @@
 run for their full 5 s, from a packing computed afresh (each test session has its own cache).
 
 What the paper found, asserted here: the first wave at the gauge is highest for sediment fluid
-alone, lower for each mixture (not met against the cobble mixture: an expected failure below),
+alone, lower for each mixture (on average over three piles of each: one pile's crest is chaotic),
 lowest for cobbles alone; the cobbles' deposit lies nearer the toe
 than the sediment fluid's, which runs further offshore. And in every scene: no particle leaves the
 tank, no NaN, every clast keeps its particles and its shape; the simulated wave height is within a
@@ -50,19 +50,33 @@ def test_every_slide_with_sediment_fluid_makes_a_higher_first_wave_than_cobbles_
         assert heights[name] > heights["cobbles"], heights
 
 
-# The paper: sediment fluid alone makes the highest first wave. Against the gravel mixture it does
-# here; against the cobble mixture it depends on how the pile settled. One thread, piles made
-# before the particle reordering (cbb3766): 87.8 against 63.4 mm; the piles made after it:
-# 78.3 against 81.0 mm (the cobble mixture's pile enters at 1.44 m/s, 0.04 m thick).
-@pytest.mark.parametrize("mixture", [
-    "sediment_fluid_cobbles_gravel",
-    pytest.param("sediment_fluid_cobbles", marks=pytest.mark.xfail(
-        strict=True, reason="first crest 78.3 mm for sediment fluid alone against 81.0 mm for the "
-                            "cobble mixture (one thread); in the paper sediment fluid alone is highest")),
-])
-def test_sediment_fluid_alone_makes_a_higher_first_wave_than_the_mixture(landslides, mixture):
-    heights = {name: crest(s) for name, (s, _) in landslides.items()}
-    assert heights["sediment_fluid"] > heights[mixture], heights
+# The paper: sediment fluid alone makes the highest first wave. One pile cannot show that here: the
+# first crest moves by 15 % and more with how the pile happened to settle, and each mixture has come
+# out above sediment fluid alone from one pile or another (one thread: the cobble mixture 81.0
+# against 78.3 mm at f5434ac, the gravel mixture 78.2 against 76.1 mm at 0bc16c3). So the ranking
+# is taken over three piles of each slide: the session's (seed 0) and two other realisations.
+PILE_SEEDS = (1, 2)
+
+
+@pytest.fixture(scope="session")
+def first_crests_over_piles(landslide_runs):
+    root, runs = landslide_runs
+    crests = {}
+    for name in ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"):
+        crests[name] = [crest(runs[name][0])]
+        for seed in PILE_SEEDS:
+            folder = root / f"{name}-seed{seed}"
+            code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet", "--threads", "1",
+                                   "--cache", str(root / "cache"), "--packing-seed", str(seed)])
+            assert code == 0
+            crests[name].append(crest(json.loads((folder / "summary.json").read_text())))
+    return crests
+
+
+@pytest.mark.parametrize("mixture", ["sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"])
+def test_sediment_fluid_alone_makes_a_higher_first_wave_than_the_mixture(first_crests_over_piles, mixture):
+    crests = first_crests_over_piles
+    assert np.mean(crests["sediment_fluid"]) > np.mean(crests[mixture]), crests
 
 
 def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(landslides):
@@ -93,8 +107,8 @@ def test_landslide_invariants(landslides, name):
 def test_wave_height_is_within_heller_hager_bounds(landslides, name):
     summary, _ = landslides[name]
     """A factor 2.5 for every slide (SPEC 8: Heller & Hager is fitted on 30-90 degree slopes, a
-    sanity bound at 20). Cobbles alone sit near its lower end: 0.41 at one thread here, and
-    0.27-0.42 over the piles this package has settled (the pile of clasts topples in as it
+    sanity bound at 20). Cobbles alone sit near its lower end: 0.53 at one thread at 0bc16c3, and
+    0.27-0.53 over the piles this package has settled (the pile of clasts topples in as it
     happened to settle; mu_f = 0.5 > tan 20 deg, it cannot slide)."""
     hh = summary["heller_hager_2010"]["eta_1.000"]
     ratio = hh["simulated_max_wave_height_m"] / hh["wave_height_m"]
