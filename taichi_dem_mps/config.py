@@ -126,7 +126,9 @@ class Fill:
 @dataclass(frozen=True)
 class PackingConfig:
     """The pre-computation that lets a fill settle behind its gates before t = 0 (SPEC 7)."""
-    max_time: float = 2.0  # s; a choice: the landslide piles settle in 0.4-0.8 s (README)
+    # s; a choice: at 0bc16c3 the landslide piles settled in 0.7-1.7 s (summary.json's
+    # packing.settle_time_s), and one seeded pile of the cobble mixture ran to it (0.037 m/s)
+    max_time: float = 2.0
     rest_speed: float = 0.02  # m/s; settled once the fill's RMS speed is below this
     min_time: float = 0.2  # s; never stop before the pile has had time to start moving
     # 0: the fill settles as drawn. N > 0: another realisation of the same pile, from the fill
