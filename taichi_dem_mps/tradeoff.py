@@ -17,6 +17,7 @@ series by a few percent whatever the knob: the finest run is a reference, not th
 
 import csv
 import json
+import math
 import tempfile
 from pathlib import Path
 
@@ -180,14 +181,32 @@ def write_outputs(target, dam, slides):
     return "\n".join(lines)
 
 
+# Mantissas of the wall-time axis's labelled ticks, coarse to fine: the first series that puts at
+# least three ticks inside the axis is used (a sweep can span a few tenths of a decade or two).
+TICK_SERIES = ((1, 2, 5), (1, 1.5, 2, 3, 5, 7), (1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8),
+               tuple(m / 10 for m in range(10, 100)))
+
+
+def log_ticks(lo, hi):
+    """Tick values in [lo, hi] (lo > 0) from the first TICK_SERIES giving three or more, thinned
+    to at most eight."""
+    decades = range(math.floor(math.log10(lo)), math.floor(math.log10(hi)) + 1)
+    for mantissas in TICK_SERIES:
+        ticks = [m * 10.0 ** d for d in decades for m in mantissas if lo <= m * 10.0 ** d <= hi]
+        if len(ticks) >= 3:
+            break
+    return ticks[::max(1, math.ceil(len(ticks) / 8))]
+
+
 def log_time_axis(ax):
-    """A log x axis with plain-number labels on its major ticks only: within a decade
-    matplotlib's default labelled every minor tick and the labels ran into each other."""
-    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
+    """A log x axis labelled in plain numbers at a few round values: matplotlib's default,
+    within about a decade, labelled every minor tick or fell back to linear steps, and the
+    labels ran into each other."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
     ax.set_xscale("log")
-    ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
-    ax.xaxis.set_major_formatter(ScalarFormatter())
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.xaxis.set_major_locator(FixedLocator(log_ticks(*ax.get_xlim())))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_locator(NullLocator())
 
 
 def bench_tradeoff(args):

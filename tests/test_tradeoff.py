@@ -2,8 +2,10 @@
 preset table reports must be the error it names."""
 
 import numpy as np
+import pytest
 
-from taichi_dem_mps.tradeoff import calm_noise, preset_rows, preset_verdict, score_slides, write_preset_outputs
+from taichi_dem_mps.tradeoff import (calm_noise, log_ticks, preset_rows, preset_verdict, score_slides,
+                                     write_preset_outputs)
 
 
 def gauge_row(preset, scale, wall):
@@ -59,3 +61,10 @@ def test_calm_noise_is_the_rms_before_any_wave():
     t = row["gauge"][:, 0]
     row["gauge"][:, 1] += np.where(t <= 0.8, 0.004 * np.sign(np.sin(40.0 * t) + 1e-9), 0.0)
     assert np.isclose(calm_noise(row), 0.004, rtol=1e-6)
+
+
+@pytest.mark.parametrize("lo, hi", [(2.3, 3.2), (11.0, 31.0), (1.2, 900.0), (0.04, 0.05)])
+def test_wall_time_axis_gets_three_to_eight_ticks_inside_it(lo, hi):
+    ticks = log_ticks(lo, hi)
+    assert 3 <= len(ticks) <= 8, ticks
+    assert all(lo <= t <= hi for t in ticks) and ticks == sorted(ticks)
