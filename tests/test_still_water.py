@@ -3,8 +3,9 @@ gradient): the issue's criteria over 3 s.
 
 Met and asserted: the bottom pressure over the last second within 3 % of rho g h; kinetic energy
 decaying; no particle leaving the tank; no particle more than 2 l0 below the surface flagged
-free-surface after 0.5 s. Not met: the largest particle drift stays below l0 (measured 2.2 l0 at
-3 s: the top rows slide sideways); it is an expected failure below.
+free-surface after 0.5 s. Not met: the largest particle drift stays below l0 (measured 1.66 l0
+at 3 s at one thread at 0bc16c3, 2.2 l0 in an earlier run on all threads: the top rows slide
+sideways); it is an expected failure below.
 """
 
 import numpy as np
@@ -72,7 +73,7 @@ def test_nothing_escapes_and_no_surface_inside(still_run):
     assert deep_surface == 0
 
 
-@pytest.mark.xfail(strict=True, reason="max drift is 2.2 l0 at 3 s (top rows slide); target < l0")
+@pytest.mark.xfail(strict=True, reason="max drift 1.66-2.2 l0 at 3 s (top rows slide); target < l0")
 def test_particles_drift_less_than_l0(still_run):
     scene, _, _, _, _, drift = still_run
     assert drift < scene.solver.l0, f"max drift {drift / scene.solver.l0:.2f} l0"
