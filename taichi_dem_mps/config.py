@@ -223,7 +223,8 @@ PRESETS = {
     # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
     # Faithful, not the most accurate here: that gradient stirs the landslide tank's water (eta RMS
-    # 4.4-6.6 mm at the gauge before any wave, against 0.3-0.5 mm for balanced; bench presets).
+    # 6.1-8.7 mm at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced;
+    # bench presets).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
                          "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4},
               "dem": {"substeps": 100}},

@@ -175,8 +175,9 @@ def spatial_order(x, l0):
     so with the kinds stored in blocks (fluid, then walls and dummies) one of two threads got the
     cheap wall rows; in this order each half of the range spans the whole tank (measured at
     cbb3766: 2 threads 1.1x faster than 1 before, 1.36x after; left-to-right columns 1.23x; the
-    SSOR sweeps take 6 % more iterations; README *Method* has where it stands now). Depends only
-    on position, so the fill particles keep the same order in the packing's layout and the run's."""
+    SSOR sweeps take 6 % more iterations). Rerun later, cbb3766 gave 1.15x: on this VM a kernel
+    after idle threads runs at one thread's speed (README *Method*). Depends only on position, so
+    the fill particles keep the same order in the packing's layout and the run's."""
     column = np.round(x[:, 0] / l0).astype(np.int64)
     return np.lexsort((x[:, 1], column, column % 2))
 
