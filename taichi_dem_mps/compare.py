@@ -119,10 +119,15 @@ def draw_fig5(path, folders, names):
     plot_gauges(path, lines, f"wave gauge {header[1]} (the paper's fig. 5)")
 
 
+def first_gauge(summary):
+    """The run's first (here: only) gauge's figures, {} if it has none."""
+    return next(iter(summary.get("gauges", {}).values()), {})
+
+
 def comparison(summaries):
     out = {}
     for s in summaries:
-        gauge = next(iter(s.get("gauges", {}).values()), {})
+        gauge = first_gauge(s)
         out[s["scene"]] = {
             "first_crest_height_m": gauge.get("first_crest_height_m"),
             "first_crest_time_s": gauge.get("first_crest_time_s"),
@@ -141,8 +146,7 @@ def crest_over_seeds(by_seed):
     """Each scene's first crest from every seed's run, with their mean and sample spread."""
     out = {}
     for name in SCENES:
-        crests = {seed: next(iter(runs[name].get("gauges", {}).values()), {}).get("first_crest_height_m")
-                  for seed, runs in by_seed.items()}
+        crests = {seed: first_gauge(runs[name]).get("first_crest_height_m") for seed, runs in by_seed.items()}
         values = np.array([c for c in crests.values() if c is not None], dtype=np.float64)
         out[name] = {"first_crest_by_seed_m": crests,
                      "first_crest_mean_m": float(values.mean()) if values.size else None,

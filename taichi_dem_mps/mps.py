@@ -65,6 +65,15 @@ def weight(r, re):
 
 
 @ti.func
+def weight_of_inverse(inv_r, re):
+    """w(r, re) from 1/r (0 for r = 0, which gives w = 0 as weight does)."""
+    w = 0.0
+    if re * inv_r > 1.0:
+        w = re * inv_r - 1.0
+    return w
+
+
+@ti.func
 def harmonic_mean(a, b):
     m = 0.0
     if a + b > 0:
@@ -234,9 +243,7 @@ class MPSStages:
                     inv_r = 0.0
                     if r2 > 0:
                         inv_r = 1.0 / ti.sqrt(r2)
-                    w = 0.0
-                    if r2 < self.c.re_n * self.c.re_n and r2 > 0:
-                        w = self.c.re_n * inv_r - 1.0
+                    w = weight_of_inverse(inv_r, self.c.re_n)
                     self.pair_w[i, k] = w
                     self.pair_inv_r[i, k] = inv_r
                     n += w
@@ -252,10 +259,7 @@ class MPSStages:
         stored."""
         w = self.pair_w[i, k]
         if ti.static(self.c.re_lap != self.c.re_n):
-            inv_r = self.pair_inv_r[i, k]
-            w = 0.0
-            if inv_r * self.c.re_lap > 1.0:
-                w = self.c.re_lap * inv_r - 1.0
+            w = weight_of_inverse(self.pair_inv_r[i, k], self.c.re_lap)
         return w
 
     @ti.func
