@@ -105,11 +105,11 @@ def test_landslide_invariants(landslides, name):
 
 @pytest.mark.parametrize("name", LANDSLIDES)
 def test_wave_height_is_within_heller_hager_bounds(landslides, name):
-    summary, _ = landslides[name]
     """A factor 2.5 for every slide (SPEC 8: Heller & Hager is fitted on 30-90 degree slopes, a
     sanity bound at 20). Cobbles alone sit near its lower end: 0.53 at one thread at 0bc16c3, and
     0.27-0.53 over the piles this package has settled (the pile of clasts topples in as it
     happened to settle; mu_f = 0.5 > tan 20 deg, it cannot slide)."""
+    summary, _ = landslides[name]
     hh = summary["heller_hager_2010"]["eta_1.000"]
     ratio = hh["simulated_max_wave_height_m"] / hh["wave_height_m"]
     assert 1 / 2.5 <= ratio <= 2.5, hh

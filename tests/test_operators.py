@@ -4,8 +4,8 @@ correction step, the Laplacian of the viscosity step and of the pressure Poisson
 import numpy as np
 import pytest
 
-from taichi_dem_mps.config import scene_from_dict
-from taichi_dem_mps.particles import WATER
+from taichi_dem_mps.config import load_scene, scene_from_dict
+from taichi_dem_mps.particles import BODY, SEDIMENT, WATER
 from taichi_dem_mps.solver import Simulation
 
 from conftest import scene_dict
@@ -93,8 +93,6 @@ def test_lattice_number_density_is_n0(precision):
 def test_uniform_viscosity_flag_matches_brute_force():
     """In the stratified tank (sediment fluid under water) a particle is marked uniform exactly
     when no moving particle of another viscosity lies within its list radius."""
-    from taichi_dem_mps.config import load_scene
-    from taichi_dem_mps.particles import BODY, SEDIMENT
     sim = Simulation(load_scene("stratified"))
     sim.mps.compute_number_density(sim.scene.solver.surface_beta)
     snap = sim.particles.snapshot()
