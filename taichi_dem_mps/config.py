@@ -135,6 +135,11 @@ class PackingConfig:
     # displaced by a tiny seeded offset before it settles (packing.jittered_fill). A landslide's
     # wave depends on how its pile fell, so a few seeds give the spread of an outcome.
     seed: int = 0
+    # s; > 0: the [[fluids]] blocks take part in the packing run for at least this long and start
+    # from where they came to rest. A square lattice is no equilibrium of the discrete pressure
+    # forces at a free surface: from it, still water's top rows slip sideways by up to 2.5 l0 in
+    # its first 1.5 s and then stay (scenes/still_water.toml). 0: they start from the lattice.
+    fluid_time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -511,9 +516,11 @@ def _packing(table, path="packing"):
     pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
     cfg = _dataclass_table(PackingConfig, table, path, {"max_time": pos, "rest_speed": pos,
                                                         "min_time": lambda v, p: _number(v, p, minimum=0.0),
-                                                        "seed": lambda v, p: _number(v, p, minimum=0, integer=True)})
-    if cfg.min_time > cfg.max_time:
-        raise ConfigError(f"{path}.min_time: must be <= max_time ({cfg.max_time}); got {cfg.min_time}")
+                                                        "seed": lambda v, p: _number(v, p, minimum=0, integer=True),
+                                                        "fluid_time": lambda v, p: _number(v, p, minimum=0.0)})
+    for key in ("min_time", "fluid_time"):
+        if getattr(cfg, key) > cfg.max_time:
+            raise ConfigError(f"{path}.{key}: must be <= max_time ({cfg.max_time}); got {getattr(cfg, key)}")
     return cfg
 
 
@@ -559,6 +566,10 @@ def scene_from_dict(data, source=""):
     fills = tuple(_fill(t, f"fills[{k}]", materials)
                   for k, t in enumerate(_list_of_tables(data.get("fills", []), "fills")))
     packing = _packing(data.get("packing", {}))
+    if packing.fluid_time > 0 and bodies:
+        # a free body would move in the settling water and then be put back where it was drawn
+        raise ConfigError(f"packing.fluid_time: must be 0 in a scene with [[bodies]] ({len(bodies)} here); "
+                          f"got {packing.fluid_time}")
     scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
                         tuple(fluids), output, bodies, dem, gates, fills, packing, source, data.get("preset"))
     _check_geometry(scene)

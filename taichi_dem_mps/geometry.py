@@ -84,9 +84,9 @@ def phase_kind(material):
 
 def build_layout(scene, packing=False):
     """The particles of a scene at t = 0; with ``packing``, those of its packing run instead: the
-    gates stand as walls and only the fills are there (the water joins at t = 0). Gate sites
-    are kept free of fluid in both, so the two layouts hold the same fill particles in the same
-    order."""
+    gates stand as walls and only the fills are there (the fluid blocks join at t = 0, unless
+    ``packing.fluid_time`` lets them settle too). Gate sites are kept free of fluid in both, so
+    the two layouts hold the same fill particles in the same order."""
     s = scene.solver
     l0 = s.l0
     lower, upper = tank_bounds(scene)
@@ -130,7 +130,7 @@ def build_layout(scene, packing=False):
             clast_material.append(index[material])
     owner[body_of >= 0] = -1  # a clast displaces the fluid it is placed in
     n_fluids = len(scene.fluids)
-    if packing:
+    if packing and not scene.packing.fluid_time:
         owner[(owner >= 0) & (owner < n_fluids)] = -1
     fill_of_body = np.array([-1] * len(scene.bodies) + [
         f for f, fill in enumerate(scene.fills) for c in fill.clasts for _ in range(c.count)], dtype=np.int32)

@@ -1,14 +1,15 @@
 """The packing pre-computation (SPEC 7): a scene's fills settle behind its gates before t = 0.
 
-The packing run holds only the fills (the water joins at t = 0) with the gates standing as walls,
-and stops once the RMS speed of its particles is below ``packing.rest_speed`` (after at least
-``packing.min_time``), or at ``packing.max_time``. The RMS, not the fastest particle: MPS
-particles keep a jitter of a few cm/s at rest (README, still water) that a maximum never loses.
-Its final positions and velocities replace the fill particles of the scene's own layout: every
-run starts from that settled pile with the gates gone. The result is cached in a file keyed on
-everything that shapes it (the walls, gates, fills, materials, solver and DEM settings, gravity,
-the packing settings and this package's source code), so a second run reuses it and a changed
-scene recomputes it.
+The packing run holds the fills with the gates standing as walls; the fluid blocks join at t = 0
+from their lattice, or, with ``packing.fluid_time`` > 0, settle in the packing run as well, for at
+least that long. It stops once the RMS speed of its moving particles is below
+``packing.rest_speed`` (after at least ``packing.min_time``), or at ``packing.max_time``. The RMS,
+not the fastest particle: MPS particles keep a jitter of a few mm/s at rest (README, still water)
+that a maximum never loses. Its final positions and velocities replace those particles in the
+scene's own layout: every run starts from that settled state with the gates gone. The result is
+cached in a file keyed on everything that shapes it (the walls, gates, fills, fluid blocks,
+materials, solver and DEM settings, gravity, the packing settings and this package's source
+code), so a second run reuses it and a changed scene recomputes it.
 """
 
 import hashlib
@@ -21,16 +22,17 @@ import numpy as np
 from . import __version__
 from .checkpoint import write_npz_atomically
 from .geometry import build_layout
+from .particles import SEDIMENT, WATER
 
 
 @dataclass
 class PackingResult:
-    layout: object  # the scene's layout with the fill particles settled
+    layout: object  # the scene's layout with the settling particles (settling()) settled
     key: str
     reused: bool
     time: float  # simulated seconds the pile took to settle
     steps: int
-    rms_speed: float  # RMS speed of the fill particles at the end (m/s)
+    rms_speed: float  # RMS speed of the settling particles at the end (m/s)
 
 
 def code_digest():
@@ -42,11 +44,29 @@ def code_digest():
     return h.hexdigest()
 
 
+def has_packing(scene):
+    """Whether the scene starts from a packing run: it has gates or fills, or its fluid blocks
+    settle first."""
+    return bool(scene.gates or scene.fills or scene.packing.fluid_time)
+
+
+def settling(layout, scene):
+    """Mask of the particles the packing run settles, the same in the packing's layout and the
+    run's: the fills, and the fluid blocks if ``packing.fluid_time`` lets them settle."""
+    mask = layout.fill >= 0
+    if scene.packing.fluid_time:
+        mask |= np.isin(layout.kind, (WATER, SEDIMENT)) & (layout.body < 0)
+    return mask
+
+
 def packing_key(scene):
-    """Digest of everything the settled pile depends on (not the water, outputs or duration)."""
+    """Digest of everything the settled state depends on (not the outputs or duration; not the
+    fluid blocks unless they settle in it)."""
     whole = asdict(scene)
-    parts = {name: whole[name] for name in ("walls", "gates", "fills", "materials", "solver", "dem",
-                                            "gravity", "packing")}
+    names = ("walls", "gates", "fills", "materials", "solver", "dem", "gravity", "packing")
+    if scene.packing.fluid_time:
+        names += ("fluids",)
+    parts = {name: whole[name] for name in names}
     text = json.dumps(parts, sort_keys=True, default=str) + code_digest()
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -74,31 +94,32 @@ def jittered_fill(layout, seed, l0):
 
 
 def settle(scene, arch="cpu", threads=None, progress=None):
-    """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the fill
+    """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the settling
     particles in layout order."""
     from .solver import Simulation
     layout = jittered_fill(build_layout(scene, packing=True), scene.packing.seed, scene.solver.l0)
     sim = Simulation(scene, arch=arch, threads=threads, layout=layout)
-    fill = sim.layout.fill >= 0
+    moving = settling(sim.layout, scene)
     p = scene.packing
+    earliest = max(p.min_time, p.fluid_time)
     speed = np.inf
     while sim.t < p.max_time:
         sim.step()
         if sim.steps % 20 == 0 or sim.t >= p.max_time:
-            v = sim.particles.v.to_numpy()[fill]
+            v = sim.particles.v.to_numpy()[moving]
             speed = float(np.sqrt((v ** 2).sum(axis=1).mean()))
             if progress is not None:
                 progress(sim.t, speed)
-            if sim.t >= p.min_time and speed < p.rest_speed:
+            if sim.t >= earliest - 1e-9 and speed < p.rest_speed:
                 break
     snap = sim.particles.snapshot()
-    return snap["x"][fill], snap["v"][fill], sim.t, sim.steps, speed
+    return snap["x"][moving], snap["v"][moving], sim.t, sim.steps, speed
 
 
 def packed_layout(scene, cache_dir, arch="cpu", threads=None, progress=None):
-    """The scene's layout started from its settled pile, computed or read from ``cache_dir``."""
+    """The scene's layout started from its settled state, computed or read from ``cache_dir``."""
     layout = build_layout(scene)
-    fill = layout.fill >= 0
+    moving = settling(layout, scene)
     key = packing_key(scene)
     path = Path(cache_dir) / f"{scene.name}-{key}.npz"
     reused = path.is_file()
@@ -106,12 +127,12 @@ def packed_layout(scene, cache_dir, arch="cpu", threads=None, progress=None):
         with np.load(path) as data:
             x, v = data["x"], data["v"]
             t, steps, speed = float(data["time"]), int(data["steps"]), float(data["rms_speed"])
-        reused = x.shape == (int(fill.sum()), 2)
+        reused = x.shape == (int(moving.sum()), 2)
     if not reused:
         x, v, t, steps, speed = settle(scene, arch, threads, progress)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_npz_atomically(path, {"x": x, "v": v, "time": t, "steps": steps, "rms_speed": speed})
-    layout.x[fill] = x
-    layout.v[fill] = v
+    layout.x[moving] = x
+    layout.v[moving] = v
     return PackingResult(layout, key, reused, t, steps, speed)
 

@@ -29,7 +29,7 @@ from .diagnostics import WaveGauges
 from .failures import SimulationFailure
 from .particles import BODY, REMOVED, SEDIMENT, WATER
 from .render import BACKGROUND, BODY_FILL_FACTOR, GAUGE_COLOR, draw_order, particle_colors
-from .packing import packed_layout
+from .packing import has_packing, packed_layout
 from .reserve import DropRefused, Reserve, drop_clast
 from .scene import CACHE_DIR
 from .solver import Simulation
@@ -247,12 +247,12 @@ class Sandbox:
     def load(self, scene_name, knobs=None):
         """Build the scene afresh (reset and scene switch both come here): with a reserve for
         drops, the given knobs (default the scene's own), an empty gauge trace. A scene with
-        gates or fills starts from its settled pile, as the scene runner's do (the packing is
+        a packing run starts from its settled state, as the scene runner's do (the packing is
         computed once and cached in the same place)."""
         scene = load_scene(scene_name).with_solver(precision=self.precision)
         layout = None
-        if scene.gates or scene.fills:
-            print(f"{scene.name}: settled pile from {CACHE_DIR} (computed there if missing)", flush=True)
+        if has_packing(scene):
+            print(f"{scene.name}: settled state from {CACHE_DIR} (computed there if missing)", flush=True)
             layout = packed_layout(scene, CACHE_DIR, threads=self.threads).layout
         self.scene_name = scene_name
         self.sim = Simulation(scene, threads=self.threads, layout=layout, reserve=Reserve())

@@ -386,14 +386,15 @@ CACHE_DIR = REPO_RENDERS / ".cache"
 
 
 def start_from_packing(scene, args):
-    """For a scene with gates or fills: its settled pile (computed, or reused from the cache)."""
-    if not (scene.gates or scene.fills):
+    """For a scene with a packing run (packing.has_packing): its settled state (computed, or
+    reused from the cache)."""
+    from .packing import has_packing, packed_layout
+    if not has_packing(scene):
         return None
-    from .packing import packed_layout
 
     def report(t, speed):
         if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, RMS speed of the pile {speed:7.4f} m/s ")
+            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, RMS speed {speed:7.4f} m/s ")
             sys.stderr.flush()
 
     cache = args.cache if args.cache is not None else CACHE_DIR
@@ -556,7 +557,7 @@ def run(args):
         if packing:
             summary["packing"] = {"cache_key": packing.key, "seed": scene.packing.seed, "reused": packing.reused,
                                   "settle_time_s": packing.time, "steps": packing.steps,
-                                  "rms_solid_speed_m_s": packing.rms_speed}
+                                  "rms_speed_m_s": packing.rms_speed}
         summary.update(report_series(sim, work, series, recorders))
         entry = summary.get("entry")
         shots = schedule.times["snapshots"][:schedule.done["snapshots"]]

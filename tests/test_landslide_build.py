@@ -2,6 +2,7 @@
 fluid, the gauges' method, the first-crest rule, and the packing cache (reused, and recomputed
 when the scene changes)."""
 
+import dataclasses
 import math
 import re
 
@@ -11,7 +12,7 @@ import pytest
 from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
 from taichi_dem_mps.diagnostics import WaveGauges, first_crest
 from taichi_dem_mps.geometry import build_layout
-from taichi_dem_mps.packing import packed_layout, packing_key
+from taichi_dem_mps.packing import packed_layout, packing_key, settling
 from taichi_dem_mps.particles import BODY, DUMMY, SEDIMENT, WALL, WATER
 from taichi_dem_mps.references import heller_hager_wave_height
 
@@ -120,6 +121,32 @@ def test_packing_seed_settles_another_realisation_of_the_pile(tmp_path):
 def test_packing_seed_must_be_a_whole_number(bad):
     with pytest.raises(ConfigError, match=re.escape("packing.seed")):
         tank({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"}, seed=bad)
+
+
+def test_settling_fluid_blocks_join_the_packing_run():
+    """With packing.fluid_time the packing's layout holds the water too, and the particles it
+    settles are the same, in the same order, in both layouts; without it, only the pile."""
+    scene = load_scene("sediment_fluid")
+    settled = dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.5))
+    assert packing_key(settled) != packing_key(scene)
+    run, pack = build_layout(settled), build_layout(settled, packing=True)
+    assert (pack.kind == WATER).sum() == (run.kind == WATER).sum()
+    np.testing.assert_array_equal(run.x[settling(run, settled)], pack.x[settling(pack, settled)])
+    assert (settling(run, settled) == (run.fill >= 0) | (run.kind == WATER)).all()
+    assert (settling(run, scene) == (run.fill >= 0)).all()
+
+
+@pytest.mark.parametrize("packing, needle", [
+    ({"fluid_time": -1.0}, "packing.fluid_time: must be >= 0"),
+    ({"fluid_time": 3.0, "max_time": 2.0}, "packing.fluid_time: must be <= max_time (2.0)"),
+    ({"fluid_time": 0.02, "bodies": True}, "packing.fluid_time: must be 0 in a scene with [[bodies]]")])
+def test_fluid_time_is_checked(packing, needle):
+    data = tank_dict({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"})
+    if packing.pop("bodies", False):
+        data["bodies"] = [{"material": "sediment", "particles": 12, "centre": [0.3, 0.1]}]
+    data["packing"].update(packing)
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        scene_from_dict(data)
 
 
 @pytest.mark.parametrize("fill, needle", [

@@ -1,36 +1,45 @@
 """Still water 0.3 m deep in a 0.6 m tank (scenes/still_water.toml, the "constraint" pressure
-gradient): the issue's criteria over 3 s.
+gradient): the issue's criteria over 3 s, from the lattice and from the settled water the scene
+starts from.
 
-Met and asserted: the bottom pressure over the last second within 3 % of rho g h; kinetic energy
-decaying; no particle leaving the tank; no particle more than 2 l0 below the surface flagged
-free-surface after 0.5 s. Not met: the largest particle drift stays below l0 (measured 1.66 l0
-at 3 s at one thread at 0bc16c3, 2.2 l0 in an earlier run on all threads: the top rows slide
-sideways); it is an expected failure below.
+From the lattice, met and asserted: the bottom pressure over the last second within 3 % of
+rho g h; kinetic energy decaying; no particle leaving the tank; no particle more than 2 l0 below
+the surface flagged free-surface after 0.5 s. Not met there: the largest drift stays below l0
+(measured 2.45 l0 at 3 s on all threads, 1.66 l0 at one thread at 0bc16c3): the top rows slip
+sideways into another arrangement in the first 1.5-3 s and then stay; an expected failure below.
+
+The scene lets the water settle from the lattice for 3 s first (``packing.fluid_time``); from
+that state all the criteria hold over the next 3 s, drift below l0 included (0.19 l0 measured),
+and the water stays at rest.
 """
+
+import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from taichi_dem_mps.config import load_scene
 from taichi_dem_mps.diagnostics import recorders_for
+from taichi_dem_mps.packing import packed_layout
 from taichi_dem_mps.particles import WATER
 from taichi_dem_mps.solver import Simulation
 
 RHO_G_H = 1000.0 * 9.81 * 0.3
+AT_REST = 0.01  # m/s RMS: the bound of the 60 s still-water test (tests/test_extremes.py)
 
 
-@pytest.fixture(scope="module")
-def still_run():
-    scene = load_scene("still_water")
-    sim = Simulation(scene)
+def run_for_3_s(scene, layout=None):
+    """Sampled every 10 ms: t, bottom pressure, kinetic energy, RMS speed; with the largest
+    count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift."""
+    sim = Simulation(scene, layout=layout)
     recs = {r.name: r for r in recorders_for(sim)}
     water = sim.layout.kind == WATER
     x0 = sim.layout.x[water]
     top = x0[:, 1].max()
     l0 = scene.solver.l0
-    rows = []  # t, bottom pressure, kinetic energy
-    deep_surface = 0
-    escaped = 0
+    rows = []
+    deep_surface = escaped = 0
     finite = True
     k = 0
     while sim.t < 3.0 - 1e-9:
@@ -38,42 +47,71 @@ def still_run():
         sim.advance_to(k * 0.01)
         snap = sim.particles.snapshot()
         finite &= bool(np.isfinite(snap["x"]).all() and np.isfinite(snap["p"]).all())
-        x = snap["x"][water]
+        x, v = snap["x"][water], snap["v"][water]
         rows.append((sim.t, recs["bottom_pressure"].sample(sim.t, snap)[1],
-                     recs["energy"].sample(sim.t, snap)[1]))
+                     recs["energy"].sample(sim.t, snap)[1], np.sqrt((v ** 2).sum(axis=1).mean())))
         escaped = max(escaped, int(((x[:, 0] < 0) | (x[:, 0] > 0.6) | (x[:, 1] < 0)).sum()))
         if sim.t > 0.5:
             deep = (snap["surface"][water] == 1) & (x[:, 1] < top - 2 * l0)
             deep_surface = max(deep_surface, int(deep.sum()))
-    drift = np.linalg.norm(snap["x"][water] - x0, axis=1).max()
-    return scene, np.array(rows), deep_surface, escaped, finite, drift
+    drift = np.linalg.norm(snap["x"][water] - x0, axis=1).max() / l0
+    return SimpleNamespace(rows=np.array(rows), deep_surface=deep_surface, escaped=escaped,
+                           finite=finite, drift=drift)
 
 
-def test_bottom_pressure_is_hydrostatic(still_run):
-    _, rows, _, _, finite, _ = still_run
-    assert finite
+@pytest.fixture(scope="module")
+def lattice_run():
+    scene = load_scene("still_water")
+    return run_for_3_s(dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.0)))
+
+
+@pytest.fixture(scope="module")
+def settled_run(tmp_path_factory):
+    scene = load_scene("still_water")
+    assert scene.packing.fluid_time == 3.0
+    packing = packed_layout(scene, tmp_path_factory.mktemp("cache"))
+    return run_for_3_s(scene, packing.layout)
+
+
+@pytest.fixture(params=["lattice", "settled"])
+def start(request):
+    return request.getfixturevalue(f"{request.param}_run")
+
+
+def test_bottom_pressure_is_hydrostatic(start):
+    assert start.finite
+    rows = start.rows
     mean = rows[rows[:, 0] > 2.0, 1].mean()
     assert abs(mean - RHO_G_H) / RHO_G_H < 0.03, f"{mean:.0f} Pa against rho g h = {RHO_G_H:.0f} Pa"
 
 
-def test_kinetic_energy_decays(still_run):
+def test_nothing_escapes_and_no_surface_inside(start):
+    assert start.escaped == 0
+    assert start.deep_surface == 0
+
+
+def test_kinetic_energy_decays_from_the_lattice(lattice_run):
     """Measured: a start-up peak of 0.055 J/m near 0.1 s, 0.0046 at 1 s, 0.0009 at 3 s (the
     minimum-pressure gradient grew to 0.96 J/m by 1 s)."""
-    _, rows, _, _, _, _ = still_run
-    t, ke = rows[:, 0], rows[:, 2]
+    t, ke = lattice_run.rows[:, 0], lattice_run.rows[:, 2]
     peak = ke.max()
     second = [ke[(t > a) & (t <= a + 1.0)].mean() for a in (0.0, 1.0, 2.0)]
     assert second[0] > second[1] > second[2], f"mean KE per second: {second}"
     assert ke[-1] < 0.1 * peak, f"KE at 3 s {ke[-1]:.3g} J/m against peak {peak:.3g}"
 
 
-def test_nothing_escapes_and_no_surface_inside(still_run):
-    _, _, deep_surface, escaped, _, _ = still_run
-    assert escaped == 0
-    assert deep_surface == 0
+@pytest.mark.xfail(strict=True, reason="from the lattice the top rows slip: max drift 1.66-2.45 l0 "
+                   "at 3 s; target < l0 (met from the settled water, below)")
+def test_particles_drift_less_than_l0_from_the_lattice(lattice_run):
+    assert lattice_run.drift < 1.0, f"max drift {lattice_run.drift:.2f} l0"
 
 
-@pytest.mark.xfail(strict=True, reason="max drift 1.66-2.2 l0 at 3 s (top rows slide); target < l0")
-def test_particles_drift_less_than_l0(still_run):
-    scene, _, _, _, _, drift = still_run
-    assert drift < scene.solver.l0, f"max drift {drift / scene.solver.l0:.2f} l0"
+def test_settled_water_drifts_less_than_l0(settled_run):
+    """Measured 0.19 l0 over the 3 s (one thread and all threads)."""
+    assert settled_run.drift < 1.0, f"max drift {settled_run.drift:.2f} l0"
+
+
+def test_settled_water_stays_at_rest(settled_run):
+    """RMS speed 3.0-3.1 mm/s throughout (the jitter MPS particles keep at rest)."""
+    speed = settled_run.rows[:, 3]
+    assert speed.max() < AT_REST, f"RMS speed up to {speed.max():.4f} m/s"
