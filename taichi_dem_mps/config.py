@@ -140,6 +140,11 @@ class PackingConfig:
     # forces at a free surface: from it, still water's top rows slip sideways by up to 2.5 l0 in
     # its first 1.5 s and then stay (scenes/still_water.toml). 0: they start from the lattice.
     fluid_time: float = 0.0
+    # The preset (PRESETS) whose knobs the packing runs with; None: the run's own. The landslides
+    # settle with "balanced" (scenes/common/landslide_tank.toml), so every preset starts from one
+    # pile and differs from another only by its numerics: with a pile of its own, a landslide's
+    # first crest moved by 15 % and more with how the pile fell (README, The landslide).
+    preset: str = None
 
 
 @dataclass(frozen=True)
@@ -517,7 +522,8 @@ def _packing(table, path="packing"):
     cfg = _dataclass_table(PackingConfig, table, path, {"max_time": pos, "rest_speed": pos,
                                                         "min_time": lambda v, p: _number(v, p, minimum=0.0),
                                                         "seed": lambda v, p: _number(v, p, minimum=0, integer=True),
-                                                        "fluid_time": lambda v, p: _number(v, p, minimum=0.0)})
+                                                        "fluid_time": lambda v, p: _number(v, p, minimum=0.0),
+                                                        "preset": lambda v, p: _string(v, p, tuple(PRESETS))})
     for key in ("min_time", "fluid_time"):
         if getattr(cfg, key) > cfg.max_time:
             raise ConfigError(f"{path}.{key}: must be <= max_time ({cfg.max_time}); got {getattr(cfg, key)}")

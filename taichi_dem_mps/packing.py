@@ -14,13 +14,14 @@ code), so a second run reuses it and a changed scene recomputes it.
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
 from .checkpoint import write_npz_atomically
+from .config import PRESETS
 from .geometry import build_layout
 from .particles import SEDIMENT, WATER
 
@@ -50,6 +51,15 @@ def has_packing(scene):
     return bool(scene.gates or scene.fills or scene.packing.fluid_time)
 
 
+def settling_scene(scene):
+    """The scene as its packing runs it: with the knobs of ``packing.preset`` if it names one."""
+    name = scene.packing.preset
+    if name is None:
+        return scene
+    knobs = PRESETS[name]
+    return replace(scene, solver=replace(scene.solver, **knobs["solver"]), dem=replace(scene.dem, **knobs["dem"]))
+
+
 def settling(layout, scene):
     """Mask of the particles the packing run settles, the same in the packing's layout and the
     run's: the fills, and the fluid blocks if ``packing.fluid_time`` lets them settle."""
@@ -61,7 +71,8 @@ def settling(layout, scene):
 
 def packing_key(scene):
     """Digest of everything the settled state depends on (not the outputs or duration; not the
-    fluid blocks unless they settle in it)."""
+    fluid blocks unless they settle in it; the knobs the packing runs with, settling_scene)."""
+    scene = settling_scene(scene)
     whole = asdict(scene)
     names = ("walls", "gates", "fills", "materials", "solver", "dem", "gravity", "packing")
     if scene.packing.fluid_time:
@@ -97,6 +108,7 @@ def settle(scene, arch="cpu", threads=None, progress=None):
     """Run the packing; returns (positions, velocities, time, steps, RMS speed) of the settling
     particles in layout order."""
     from .solver import Simulation
+    scene = settling_scene(scene)
     layout = jittered_fill(build_layout(scene, packing=True), scene.packing.seed, scene.solver.l0)
     sim = Simulation(scene, arch=arch, threads=threads, layout=layout)
     moving = settling(sim.layout, scene)

@@ -555,7 +555,8 @@ def run(args):
             "code_digest": code_digest()[:16],  # which source made this run (packing.code_digest)
         }
         if packing:
-            summary["packing"] = {"cache_key": packing.key, "seed": scene.packing.seed, "reused": packing.reused,
+            summary["packing"] = {"cache_key": packing.key, "seed": scene.packing.seed,
+                                  "preset": scene.packing.preset, "reused": packing.reused,
                                   "settle_time_s": packing.time, "steps": packing.steps,
                                   "rms_speed_m_s": packing.rms_speed}
         summary.update(report_series(sim, work, series, recorders))

@@ -12,7 +12,7 @@ import pytest
 from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
 from taichi_dem_mps.diagnostics import WaveGauges, first_crest
 from taichi_dem_mps.geometry import build_layout
-from taichi_dem_mps.packing import packed_layout, packing_key, settling
+from taichi_dem_mps.packing import packed_layout, packing_key, settling, settling_scene
 from taichi_dem_mps.particles import BODY, DUMMY, SEDIMENT, WALL, WATER
 from taichi_dem_mps.references import heller_hager_wave_height
 
@@ -136,11 +136,26 @@ def test_settling_fluid_blocks_join_the_packing_run():
     assert (settling(run, scene) == (run.fill >= 0)).all()
 
 
+def test_every_preset_starts_from_the_balanced_pile():
+    """The landslides settle with packing.preset = "balanced": one pile for every preset, so a
+    preset's crest differs from another's by its numerics, not by how its pile fell."""
+    for name in LANDSLIDES:
+        keys = {packing_key(load_scene(name, preset)) for preset in ("fast", "balanced", "paper")}
+        assert len(keys) == 1, name
+    balanced = load_scene("sediment_fluid", "balanced")
+    pile = settling_scene(load_scene("sediment_fluid", "paper"))
+    assert pile.solver == balanced.solver and pile.dem == balanced.dem
+    own = dataclasses.replace(balanced, packing=dataclasses.replace(balanced.packing, preset=None))
+    fast = load_scene("sediment_fluid", "fast")
+    assert packing_key(dataclasses.replace(fast, packing=own.packing)) != packing_key(own)
+
+
 @pytest.mark.parametrize("packing, needle", [
+    ({"preset": "quick"}, "packing.preset: must be one of paper, balanced, fast"),
     ({"fluid_time": -1.0}, "packing.fluid_time: must be >= 0"),
     ({"fluid_time": 3.0, "max_time": 2.0}, "packing.fluid_time: must be <= max_time (2.0)"),
     ({"fluid_time": 0.02, "bodies": True}, "packing.fluid_time: must be 0 in a scene with [[bodies]]")])
-def test_fluid_time_is_checked(packing, needle):
+def test_packing_fluid_time_and_preset_are_checked(packing, needle):
     data = tank_dict({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"})
     if packing.pop("bodies", False):
         data["bodies"] = [{"material": "sediment", "particles": 12, "centre": [0.3, 0.1]}]
