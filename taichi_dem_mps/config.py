@@ -140,10 +140,10 @@ class PackingConfig:
     # forces at a free surface: from it, still water's top rows slip sideways by up to 2.5 l0 in
     # its first 1.5 s and then stay (scenes/still_water.toml). 0: they start from the lattice.
     fluid_time: float = 0.0
-    # The preset (PRESETS) whose knobs the packing runs with; None: the run's own. The landslides
-    # settle with "balanced" (scenes/common/landslide_tank.toml), so every preset starts from one
-    # pile and differs from another only by its numerics: with a pile of its own, a landslide's
-    # first crest moved by 15 % and more with how the pile fell (README, The landslide).
+    # The preset (PRESETS) whose knobs the packing runs with; None: the run's own. The fast and
+    # balanced presets set "balanced", so they start from one pile and differ only by their
+    # numerics: with a pile of its own, a landslide's first crest moved by 15 % and more with how
+    # the pile fell (README, The landslide). The paper preset settles its own (see PRESETS).
     preset: str = None
 
 
@@ -234,17 +234,20 @@ PRESETS = {
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
     # Faithful, not the most accurate here: that gradient stirs the landslide tank's water (eta RMS
     # 6.1-8.7 mm at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced;
-    # bench presets).
+    # bench presets). Its packing runs with these knobs: from the pile the balanced knobs settle,
+    # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
+    # (at 3106570; the settled pile's spacings are no lattice's at re_n 2.1).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
                          "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4},
               "dem": {"substeps": 100}},
     # What the shipped two-fluid and landslide scenes use: dt = 1 ms, the constraint-force gradient
     # with the still-water settings (scenes/still_water.toml: re_n 3.1, relaxation 0.1), the
-    # paper's 100 substeps (dt_DEM = 1e-5 s, 115 per single-particle contact time).
+    # paper's 100 substeps (dt_DEM = 1e-5 s, 115 per single-particle contact time). Balanced and
+    # fast settle their piles with these knobs, so both start from one pile (PackingConfig.preset).
     "balanced": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
                             "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.1,
                             "pressure_tolerance": 1e-4},
-                 "dem": {"substeps": 100}},
+                 "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
     # A longer step and a looser solve: dt = 1.5 ms, 40 substeps (dem.suggest_substeps: 39 for 30
     # DEM steps per contact time), CG to 1e-3. At 2 ms a splash particle left the landslide tank
     # at 6.8 m/s (sediment_fluid_cobbles, t = 0.89 s); 1.5 ms runs the landslides through. Still
@@ -254,7 +257,7 @@ PRESETS = {
     "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
                         "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
                         "pressure_tolerance": 1e-3},
-             "dem": {"substeps": 40}},
+             "dem": {"substeps": 40}, "packing": {"preset": "balanced"}},
 }
 
 

@@ -136,18 +136,24 @@ def test_settling_fluid_blocks_join_the_packing_run():
     assert (settling(run, scene) == (run.fill >= 0)).all()
 
 
-def test_every_preset_starts_from_the_balanced_pile():
-    """The landslides settle with packing.preset = "balanced": one pile for every preset, so a
-    preset's crest differs from another's by its numerics, not by how its pile fell."""
+def test_fast_and_balanced_start_from_one_pile():
+    """Fast and balanced settle with packing.preset = "balanced": one pile, so their crests
+    differ by their numerics, not by how a pile fell. The paper preset settles its own."""
     for name in LANDSLIDES:
-        keys = {packing_key(load_scene(name, preset)) for preset in ("fast", "balanced", "paper")}
-        assert len(keys) == 1, name
-    balanced = load_scene("sediment_fluid", "balanced")
-    pile = settling_scene(load_scene("sediment_fluid", "paper"))
+        fast, balanced, paper = (load_scene(name, p) for p in ("fast", "balanced", "paper"))
+        assert packing_key(fast) == packing_key(balanced) != packing_key(paper), name
+        assert paper.packing.preset is None
+    fast, balanced = load_scene("sediment_fluid", "fast"), load_scene("sediment_fluid", "balanced")
+    pile = settling_scene(fast)
     assert pile.solver == balanced.solver and pile.dem == balanced.dem
-    own = dataclasses.replace(balanced, packing=dataclasses.replace(balanced.packing, preset=None))
-    fast = load_scene("sediment_fluid", "fast")
-    assert packing_key(dataclasses.replace(fast, packing=own.packing)) != packing_key(own)
+    own = dataclasses.replace(fast.packing, preset=None)
+    assert packing_key(dataclasses.replace(fast, packing=own)) != packing_key(balanced)
+    # a scene file's own packing.preset wins over its preset's, as every knob does
+    data = {**tank_dict({"box": [[0.0, 0.0], [0.1, 0.2]], "solid_particles": 60, "material": "sediment"}),
+            "preset": "fast"}
+    assert scene_from_dict(data).packing.preset == "balanced"
+    data["packing"]["preset"] = "fast"
+    assert scene_from_dict(data).packing.preset == "fast"
 
 
 @pytest.mark.parametrize("packing, needle", [
