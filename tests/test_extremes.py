@@ -18,14 +18,20 @@ MPS_STAGES = {"predict", "neighbour_search", "collision", "number_density", "pre
 
 
 def stages_after_steps(scene, steps=2):
+    return set(simulation_after_steps(scene, steps).profile.stages)
+
+
+def simulation_after_steps(scene, steps=2):
     sim = Simulation(scene)
     for _ in range(steps):
         sim.step()
-    return set(sim.profile.stages)
+    return sim
 
 
 def test_dam_break_runs_mps_stages_only():
-    assert stages_after_steps(load_scene("dam_break")) == MPS_STAGES
+    sim = simulation_after_steps(load_scene("dam_break"))
+    assert set(sim.profile.stages) == MPS_STAGES
+    assert sim.bodies is None and sim.dem is None  # not even built
 
 
 def test_sediment_fluid_runs_no_dem_or_rigid_body_stage():

@@ -1,22 +1,11 @@
-"""The solver's contracts: stages assembled from what a scene holds, repeatable runs, and a
-time step that adapts to (or refuses) a broken Courant limit."""
+"""The solver's contracts: repeatable runs, and a time step that adapts to (or refuses) a broken
+Courant limit. The stages assembled from what a scene holds: tests/test_extremes.py."""
 
 import numpy as np
 import pytest
 
 from taichi_dem_mps.config import load_scene
 from taichi_dem_mps.solver import Simulation, StepLimitError
-
-
-def test_dam_break_runs_mps_stages_only():
-    sim = Simulation(load_scene("dam_break"))
-    for _ in range(3):
-        sim.step()
-    stages = set(sim.profile.stages)
-    assert sim.bodies is None and sim.dem is None
-    assert {"predict", "neighbour_search", "number_density", "pressure_solve",
-            "pressure_correction"} <= stages
-    assert not stages & {"rigid_projection", "dem_contacts"}
 
 
 def run_steps(n, threads):
