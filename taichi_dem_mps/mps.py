@@ -105,6 +105,8 @@ class MPSStages:
         self.collision_distance = float(collision_distance)
         self.collision_restitution = float(collision_restitution)
         self.u_max = ti.field(particles.real, ())
+        # 1/s: the fastest relative approach of a listed pair with fluid in it, closing speed / r
+        self.close_rate = ti.field(particles.real, ())
         self.non_finite = ti.field(ti.i32, ())
         # ``box`` ((x0, y0), (x1, y1)), m, is the neighbour grid: a moving particle beside or below
         # it has left the tank (above it, it is in flight: outside_box).
@@ -290,11 +292,13 @@ class MPSStages:
         pushed members resting on a slope off it (a slab on a 20 degree slope chattered down it
         at mu_f = 0.8).
 
-        Also leaves the largest speed in u_max for the next step's time-step choice, and counts
-        particles whose speed or position is not finite (NaN fails every comparison) and those
-        outside the box."""
+        Also leaves, for the next step's time-step choice, the largest speed in u_max and the
+        largest closing rate (closing speed / distance, of v*) of a listed pair with a fluid
+        particle in it in close_rate; and counts particles whose speed or position is not finite
+        (NaN fails every comparison) and those outside the box."""
         coef = DIM / self.c.n0
         coef_c = 1.0 / self.c.sum_fx2
+        self.close_rate[None] = 0.0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
             kind_i = self.pt.kind[i]
@@ -302,14 +306,18 @@ class MPSStages:
                 # sum_j (p_j -/+ p_i) e_j = sum_j p_j e_j -/+ p_i sum_j e_j: one pass finds both
                 # sums (and p^, the minimum, for Koshizuka's form).
                 xi = self.pt.x[i]
+                vi = self.pt.v[i]
                 p_min = self.pt.p[i]
                 weighted_p = ti.Vector.zero(self.pt.real, DIM)
                 weighted = ti.Vector.zero(self.pt.real, DIM)
+                rate = ti.cast(0.0, self.pt.real)
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
                     d = self.pt.x[j] - xi
                     w = self.pair_w[i, k]
                     inv_r = self.pair_inv_r[i, k]
+                    if kind_i <= SEDIMENT or self.pt.kind[j] <= SEDIMENT:  # bodies meet in the DEM
+                        rate = ti.max(rate, (vi - self.pt.v[j]).dot(d) * inv_r * inv_r)
                     # a body member takes no pressure from fixed particles: see the docstring
                     near = w > 0 and not (kind_i == BODY and is_fixed_solid(self.pt.kind[j]))
                     if ti.static(self.gradient == "constraint"):
@@ -327,6 +335,7 @@ class MPSStages:
                     grad = coef_c * (weighted_p + self.pt.p[i] * weighted)
                 else:
                     grad = coef * (weighted_p - p_min * weighted)
+                ti.atomic_max(self.close_rate[None], rate)
             self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
         self.non_finite[None] = 0

@@ -85,6 +85,7 @@ class Simulation:
                                        s.max_pressure_iterations, self.reference_density(lay),
                                        self.pressure_in_one_kernel(arch))
         self.mps.u_max[None] = 0.0  # the store starts at rest
+        self.mps.close_rate[None] = 0.0
         self.walls = WallSegments(lay.wall_segments, self.real)
         self.wall_guard = WallGuard(self.particles, self.walls, s.l0)
         self.bodies, self.dem = self.build_solid_stages()
@@ -155,13 +156,13 @@ class Simulation:
         return min((m.density for m in lay.materials), default=1000.0)
 
     # ------------------------------------------------------------------ time step
-    def stable_dt(self, u_max):
+    def stable_dt(self, u_max, close_rate):
         """The step to take now, from the scene's dt / Courant setting and the limits."""
         s = self.scene.solver
         dt = s.dt
         if s.courant > 0 and u_max > 0:
             dt = min(dt, s.courant * s.l0 / u_max)
-        limit, why = self.step_limit(u_max)
+        limit, why = self.step_limit(u_max, close_rate)
         if dt > limit:
             if not s.adapt_dt:
                 raise StepLimitError(
@@ -171,14 +172,21 @@ class Simulation:
             self.reduced_steps += 1
         return dt
 
-    def step_limit(self, u_max):
-        """Largest stable step: Courant limit of the particle motion, and the explicit
-        viscous limit lambda / (4 d nu_max) of the MPS Laplacian (forward Euler on a lattice
-        whose largest eigenvalue is 4 d nu / lambda)."""
+    def step_limit(self, u_max, close_rate=0.0):
+        """Largest stable step: Courant limit of the particle motion; the same fraction of the
+        distance of the fastest-closing pair with fluid in it (close_rate, closing speed / r),
+        because a pair closing head-on at r < l0 crosses in a step the single-particle limit
+        allows, past the collision model, and its number density explodes (a water particle
+        and a clast member 0.57 l0 apart closing at 4.2 m/s, at the fast preset's 1.5 ms, left
+        the landslide tank at 300 m/s); and the explicit viscous limit lambda / (4 d nu_max)
+        of the MPS Laplacian (forward Euler on a lattice whose largest eigenvalue is
+        4 d nu / lambda)."""
         s = self.scene.solver
         limits = []
         if u_max > 0:
             limits.append((s.courant_limit * s.l0 / u_max, f"Courant limit {s.courant_limit:g}"))
+        if close_rate > 0:
+            limits.append((s.courant_limit / close_rate, f"Courant limit {s.courant_limit:g} of a closing pair"))
         nu_max = max((m.viscosity for m in self.layout.materials), default=0.0)
         if nu_max > 0:
             limits.append((self.constants.lam / (4 * 2 * nu_max), "explicit viscous limit"))
@@ -186,7 +194,7 @@ class Simulation:
 
     # ------------------------------------------------------------------ stepping
     def step(self):
-        dt = self.stable_dt(self.mps.u_max[None])
+        dt = self.stable_dt(self.mps.u_max[None], self.mps.close_rate[None])
         self.dt[None] = dt
         run = self.profile.run
         run("predict", self.mps.predict, self.dt)

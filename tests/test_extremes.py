@@ -98,6 +98,29 @@ def test_a_step_past_the_viscous_limit_is_shortened_to_it():
     assert sim.dt_max <= limit * (1 + 1e-12) and sim.reduced_steps == sim.steps
 
 
+def test_a_pair_closing_head_on_gets_a_step_that_closes_half_its_distance():
+    """Two neighbouring water particles l0 apart closing at 4 m/s each: 0.4 of the Courant
+    limit each at 1 ms, but together they would close 0.8 l0 in the step. The next step is
+    shortened so that they close by at most courant_limit (0.5) of their distance."""
+    scene = load_scene("still_water")
+    sim = Simulation(scene)
+    sim.step()  # lists and pair geometry of the lattice at rest
+    x = sim.particles.x.to_numpy()
+    water = np.flatnonzero(sim.layout.kind == WATER)
+    a = water[np.argmin(np.linalg.norm(x[water] - [0.3, 0.15], axis=1))]
+    b = water[np.argmin(np.linalg.norm(x[water] - (x[a] + [scene.solver.l0, 0.0]), axis=1))]
+    r = x[b, 0] - x[a, 0]
+    v = sim.particles.v.to_numpy()
+    v[a], v[b] = [4.0, 0.0], [-4.0, 0.0]
+    sim.particles.v.from_numpy(v)
+    sim.mps.correct_by_pressure_gradient(sim.dt)
+    rate = sim.mps.close_rate[None]
+    assert abs(rate - 8.0 / r) < 0.05 * rate
+    limit, why = sim.step_limit(sim.mps.u_max[None], rate)
+    assert "closing pair" in why and limit < 0.7e-3
+    assert abs(sim.step() - 0.5 / rate) < 1e-12 and sim.reduced_steps == 1
+
+
 def test_a_step_past_the_viscous_limit_is_refused_when_it_may_not_adapt():
     scene = scene_from_dict(two_layer_tank(heavy_viscosity=0.1, adapt_dt=False))
     with pytest.raises(StepLimitError, match="explicit viscous limit"):
