@@ -53,7 +53,8 @@ def test_every_slide_with_sediment_fluid_makes_a_higher_first_wave_than_cobbles_
 # The paper: sediment fluid alone makes the highest first wave. One pile cannot show that here: the
 # first crest moves by 15 % and more with how the pile happened to settle, and each mixture has come
 # out above sediment fluid alone from one pile or another (one thread: the cobble mixture 81.0
-# against 78.3 mm at f5434ac, the gravel mixture 78.2 against 76.1 mm at 0bc16c3). So the ranking
+# against 78.3 mm at f5434ac and 77.2 against 74.2 mm at 12644f7, the gravel mixture 78.2 against
+# 76.1 mm at 0bc16c3; over seeds 0, 1, 2 at 12644f7: 79.1, 72.8, 68.9 mm). So the ranking
 # is taken over three piles of each slide: the session's (seed 0) and two other realisations.
 PILE_SEEDS = (1, 2)
 
@@ -106,7 +107,7 @@ def test_landslide_invariants(landslides, name):
 @pytest.mark.parametrize("name", LANDSLIDES)
 def test_wave_height_is_within_heller_hager_bounds(landslides, name):
     """A factor 2.5 for every slide (SPEC 8: Heller & Hager is fitted on 30-90 degree slopes, a
-    sanity bound at 20). Cobbles alone sit near its lower end: 0.53 at one thread at 0bc16c3, and
+    sanity bound at 20). Cobbles alone sit near its lower end: 0.53 at one thread at 0bc16c3 and at 12644f7, and
     0.27-0.53 over the piles this package has settled (the pile of clasts topples in as it
     happened to settle; mu_f = 0.5 > tan 20 deg, it cannot slide)."""
     summary, _ = landslides[name]
