@@ -236,7 +236,7 @@ PRESETS = {
     # 6.1-8.7 mm at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced;
     # bench presets). Its packing runs with these knobs: from the pile the balanced knobs settle,
     # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
-    # (at 3106570; the settled pile's spacings are no lattice's at re_n 2.1).
+    # (at 3106570; not looked into: likely the pile's spacings, settled at re_n 3.1, read at 2.1).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
                          "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4},
               "dem": {"substeps": 100}},
