@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .particles import BODY, DIM, DUMMY, REMOVED, SEDIMENT, WALL, WATER, is_fixed_solid, is_moving
+from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_fixed_solid, is_fluid, is_moving
 
 
 def lattice_neighbours(re, l0):
@@ -184,7 +184,7 @@ class MPSStages:
             fixed = is_fixed_solid(kind_j)
             partner = is_moving(kind_j) or fixed
             if kind_i == BODY:
-                partner = kind_j == WATER or kind_j == SEDIMENT  # bodies and walls: DEM contacts
+                partner = is_fluid(kind_j)  # bodies and walls: DEM contacts
             if r2 < dist * dist and r2 > 0 and partner:
                 nrm = d / ti.sqrt(r2)
                 vj = ti.Vector.zero(self.pt.real, DIM)
@@ -316,7 +316,7 @@ class MPSStages:
                     d = self.pt.x[j] - xi
                     w = self.pair_w[i, k]
                     inv_r = self.pair_inv_r[i, k]
-                    if kind_i <= SEDIMENT or self.pt.kind[j] <= SEDIMENT:  # bodies meet in the DEM
+                    if is_fluid(kind_i) or is_fluid(self.pt.kind[j]):  # bodies meet in the DEM
                         rate = ti.max(rate, (vi - self.pt.v[j]).dot(d) * inv_r * inv_r)
                     # a body member takes no pressure from fixed particles: see the docstring
                     near = w > 0 and not (kind_i == BODY and is_fixed_solid(self.pt.kind[j]))

@@ -26,8 +26,13 @@ DIM = 2
 
 
 @ti.func
+def is_fluid(kind):
+    return kind == WATER or kind == SEDIMENT
+
+
+@ti.func
 def is_moving(kind):
-    return kind == WATER or kind == SEDIMENT or kind == BODY
+    return is_fluid(kind) or kind == BODY
 
 
 @ti.func

@@ -17,7 +17,7 @@ counter-clockwise), so any polygon works; the face is the nearest edge.
 
 import taichi as ti
 
-from .particles import SEDIMENT, WATER
+from .particles import is_fluid
 
 
 @ti.data_oriented
@@ -33,7 +33,7 @@ class WallGuard:
     def push_back(self):
         for i in self.pt.x:
             kind = self.pt.kind[i]
-            if kind == WATER or kind == SEDIMENT:
+            if is_fluid(kind):
                 x = self.pt.x[i]
                 winding = 0
                 nearest = ti.math.inf

@@ -115,9 +115,10 @@ def test_a_pair_closing_head_on_gets_a_step_that_closes_half_its_distance():
     sim.particles.v.from_numpy(v)
     sim.mps.correct_by_pressure_gradient(sim.dt)
     rate = sim.mps.close_rate[None]
-    assert abs(rate - 8.0 / r) < 0.05 * rate
+    # 8 m/s over r; the first step at rest moved the pair by ~1e-6 m off the row
+    assert abs(rate - 8.0 / r) < 1e-6 * rate
     limit, why = sim.step_limit(sim.mps.u_max[None], rate)
-    assert "closing pair" in why and limit < 0.7e-3
+    assert "closing pair" in why and abs(limit - 0.5 / rate) < 1e-15
     assert abs(sim.step() - 0.5 / rate) < 1e-12 and sim.reduced_steps == 1
 
 
