@@ -200,10 +200,14 @@ def test_still_water_stays_at_rest_for_60_s_at_the_fast_preset():
     sim = Simulation(scene)
     bottom = {r.name: r for r in recorders_for(sim)}["bottom_pressure"]
     water = sim.layout.kind == WATER
+    # The bottom row's mean pressure is noisy at this preset: 3.5 % RMS from sample to sample,
+    # uncorrelated 0.05 s apart. Its mean over 1 s scattered by 0.7 % (down to -2.9 %, and -3.65 %
+    # in one CI run) about -0.9 %; over 10 s, between -1.45 % and -0.63 % (2 threads, 60 s run).
+    # So the mean is taken over the last 10 s.
     samples = []
     while sim.t < 60.0 - 1e-9:
-        sim.advance_to(sim.t + (1.0 if sim.t < 59.0 - 1e-9 else 0.05))
-        if sim.t > 59.0:
+        sim.advance_to(sim.t + (1.0 if sim.t < 50.0 - 1e-9 else 0.05))
+        if sim.t > 50.0:
             samples.append(bottom.sample(sim.t, sim.particles.snapshot())[1])
     snap = sim.particles.snapshot()
     x = snap["x"][water]
