@@ -582,7 +582,7 @@ class DEMContacts:
 
     def run(self, dt_mps):
         """One DEM stage over an MPS step of dt_mps: call after the MPS step and
-        ``bodies.project()``, with ``neighbours`` built during that step."""
+        ``bodies.project(dt_mps)``, with ``neighbours`` built during that step."""
         dt = float(dt_mps) / self.substeps
         if not dt <= self.stable_dt:
             need = int(math.ceil(float(dt_mps) / self.stable_dt))

@@ -24,6 +24,13 @@ Choices made here (SPEC 5.6 leaves them open):
   mass-weighted least-squares fit of their velocities). After an MPS step they are out of
   formation by dt times their non-rigid velocity, and the rotational part can then rise at most by
   the factor ``sum m|q|^2 / sum m|q0|^2`` (a skater pulling in her arms; tested).
+- Torque arm of the pressure: the pressure correction (mps.py) finds each member's velocity change
+  ``dv`` where the members stand after the explicit stage, then moves them on by ``dt dv``. The
+  spin is summed about those positions (``project(pressure_dt)``), so that a push through the
+  centre there turns nothing. About the members' final positions the arm lags the body's rotation
+  by ``omega dt``, and a steady push through the centre becomes a torque along the spin, growing
+  with it: sediment pressing a cobble onto the landslide's bed spun it up, doubling every ~0.4 s,
+  to 3000 rad/s by t = 2.3 s (fast preset, seed 1; the step stopped at max_speed).
 - Angle: least-squares (Procrustes) fit of the current member offsets against the reference shape
   rotated by the previous angle, so the angle follows the members exactly without integrating
   omega, and the members are placed at ``r_g + R(theta) q0``: the shape cannot drift. Angles are
@@ -274,22 +281,33 @@ class RigidBodies:
         for b in range(self.live[None]):
             self.place_at(b, self.com[b], self.angle[b])
 
+    def project(self, pressure_dt=0.0):
+        """Passively moving solid: rigid motion with the members' momentum, members placed rigidly.
+
+        ``pressure_dt``: the step over which the pressure correction (mps.py) last moved the
+        members, by ``pressure_dt`` times its velocity change ``particles.dv``. The spin then takes
+        that change's torque about where the members stood when it was computed (see the module
+        doc); 0: about where they stand now."""
+        self.project_members(pressure_dt)
+
     @ti.kernel
-    def project(self):
-        """Passively moving solid: rigid motion with the members' momentum, members placed rigidly."""
+    def project_members(self, pressure_dt: float):
         for b in range(self.live[None]):
             start = self.member_start[b]
             end = self.member_start[b + 1]
             mass = self.mass[b]
             xs = ti.Vector([0.0, 0.0])
             ps = ti.Vector([0.0, 0.0])
+            dvs = ti.Vector([0.0, 0.0])
             for m in range(start, end):
                 i = self.members[m]
                 mi = self.member_mass(i)
                 xs += mi * self.particles.x[i]
                 ps += mi * self.particles.v[i]
+                dvs += mi * self.particles.dv[i]
             rg = xs / mass
             t = ps / mass
+            shift = pressure_dt * dvs / mass  # of the centre, by the pressure correction's move
             c = ti.cos(self.angle[b])
             s = ti.sin(self.angle[b])
             spin = 0.0
@@ -299,8 +317,9 @@ class RigidBodies:
                 i = self.members[m]
                 mi = self.member_mass(i)
                 q = self.particles.x[i] - rg
+                arm = q - pressure_dt * self.particles.dv[i] + shift
                 # relative to T: the same sum in exact arithmetic, less cancellation in floats
-                spin += mi * cross2(q, self.particles.v[i] - t)
+                spin += mi * cross2(arm, self.particles.v[i] - t)
                 p = rotate(self.q0[i], c, s)
                 fit_cos += mi * p.dot(q)
                 fit_sin += mi * cross2(p, q)

@@ -208,7 +208,7 @@ class Simulation:
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
         run("wall_guard", self.wall_guard.push_back)
         if self.bodies is not None:
-            run("rigid_projection", self.bodies.project)
+            run("rigid_projection", self.bodies.project, dt)
         if self.dem is not None:
             run("dem_contacts", self.dem.run, dt)
         self.t += dt

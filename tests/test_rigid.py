@@ -163,6 +163,36 @@ def test_projection_conserves_momentum_and_never_adds_energy(precision):
     np.testing.assert_array_equal(particles.snapshot()["v"][water], vs[water])
 
 
+def test_a_push_through_the_centre_does_not_turn_a_spinning_body(precision):
+    """The MPS step's order: the members fly straight on (x += dt u), the pressure correction finds
+    a velocity change dv there and moves them on by dt dv. A dv pointing at the centre, where it
+    was found, has no torque: the spin must stay. About the final positions it would have one,
+    dt sum m u x dv, along the spin for a push inwards, which spun cobbles up (rigid.py)."""
+    rng = np.random.default_rng(4)
+    x, kind, body = three_bodies_and_water()
+    members = body >= 0
+    centre = np.array([x[body == b].mean(0) for b in range(3)])
+    omega0 = np.array([-120.0, 80.0, 200.0])
+    q = x - centre[np.maximum(body, 0)]
+    v = omega0[np.maximum(body, 0), None] * np.stack([-q[:, 1], q[:, 0]], 1) + [0.3, -0.2]
+    v[~members] = 0.0
+    particles, bodies = make_bodies(precision, x, v, kind, body)
+    np_real = np.float64 if precision == "float64" else np.float32
+    dt = 1.5e-3
+    flown = x + dt * v
+    centre_now = np.array([flown[body == b].mean(0) for b in range(3)])
+    towards = centre_now[np.maximum(body, 0)] - flown
+    dv = np.where(members[:, None], rng.uniform(0.5, 2.0, (len(x), 1)) * towards, 0.0)
+    particles.x.from_numpy((flown + dt * dv).astype(np_real))
+    particles.v.from_numpy((v + dv).astype(np_real))
+    particles.dv.from_numpy(dv.astype(np_real))
+    lagging = dt * np.bincount(body[members], weights=M * (v[:, 0] * dv[:, 1] - v[:, 1] * dv[:, 0])[members])
+    assert np.all(np.abs(lagging / bodies.inertia.to_numpy()) > 0.05)  # rad/s: what is at stake
+    bodies.project(dt)
+    tol = 1e-9 if precision == "float64" else 1e-5
+    np.testing.assert_allclose(bodies.omega.to_numpy(), omega0, rtol=tol)
+
+
 def test_projection_of_a_distorted_body_restores_its_shape(precision):
     """Members arriving out of formation: angular momentum is still conserved; kinetic energy can
     rise at most by the inertia ratio sum m|q|^2 / sum m|q0|^2 on its rotational part."""
