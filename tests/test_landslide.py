@@ -115,9 +115,10 @@ def test_cobbles_alone_make_a_lower_wave_than_heller_hager_within_an_order_of_ma
     """Cobbles alone are no dense granular slide: the pile of clasts (mu_f = 0.5 > tan 20 deg, it
     cannot slide) topples in as it happened to settle, water flows through its voids, and its
     'thickness at entry', which the estimate takes as the slide's, is that of a toppling heap
-    (0.049 m at 12644f7, 0.114 m at b48a9a4). Over the piles settled so far it made 0.27-0.53 of
-    the estimate, below it every time; a factor 2.5 held for the shipped pile by chance (0.53,
-    then 0.28 after b48a9a4 settled it anew). Asserted: below the estimate, within an order of
+    (0.049 m at 12644f7; 0.114, 0.058, 0.161 m for seeds 0, 1, 2 at b48a9a4). Over the piles
+    settled so far it made 0.27-0.64 of the estimate (0.28, 0.64, 0.37 for seeds 0-2 at b48a9a4),
+    below it every time; a factor 2.5 held for the shipped pile by chance (0.53, then 0.28 after
+    b48a9a4 settled it anew). Asserted: below the estimate, within an order of
     magnitude of it (SPEC 8's use of it)."""
     assert 0.1 <= heller_hager_ratio(landslides, "cobbles") < 1.0
 
