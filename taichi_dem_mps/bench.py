@@ -144,7 +144,12 @@ def main(argv=None):
     presets.add_argument("--rerun", action="store_true", help="run again what args.out/runs/ holds")
     presets.add_argument("--out", type=Path, default=REPO_RENDERS / "presets")
     presets.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
+    presets.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
+                         help="piles to run each scene from (packing.seed; default 0); with more than one, "
+                              "each preset's mean first crest over them against fine's")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.what == "presets" and (min(args.seeds) < 0 or len(set(args.seeds)) < len(args.seeds)):
+        presets.error(f"--seeds: distinct whole numbers >= 0, got {args.seeds}")
     {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
     return 0
 

@@ -248,28 +248,73 @@ def calm_noise(row):
     return float(np.sqrt(np.mean(eta[t <= CALM_UNTIL] ** 2)))
 
 
-def preset_rows(folder, scenes, variants, duration, reuse, threads=1):
-    """One row per (scene, variant), run into folder/<scene>-<variant>/; each row scored against
-    its scene's paper and fine rows (when run): crest_error and error against paper (the
-    issue's targets), crest_vs_fine and error_vs_fine against fine."""
+def seed_changes(changes, seed):
+    """``changes`` started from the pile of ``seed`` (packing.seed; seed 0, the scene's own pile,
+    adds nothing, so its runs keep their names and files)."""
+    if seed == 0:
+        return changes
+    return {**changes, "packing": {**changes.get("packing", {}), "seed": seed}}
+
+
+def preset_rows(folder, scenes, variants, duration, reuse, threads=1, seeds=(0,)):
+    """One row per (scene, seed, variant), run into folder/<scene>-<variant>[-seed<k>]/; each row
+    scored against the paper and fine rows of its scene and pile (when run): crest_error and
+    error against paper (the issue's targets), crest_vs_fine and error_vs_fine against fine."""
     rows = []
     for scene in scenes:
-        group = []
-        for variant in variants:
-            changes = FINE if variant == "fine" else {"preset": variant}
-            row = run_variant(folder, f"{scene}-{variant}", f"{scene} {variant}", scene, changes,
-                              duration, reuse, threads)
-            row.update(scene=scene, preset=variant)
-            if "gauge" in row:
-                row["calm_noise_m"] = calm_noise(row)
-            group.append(row)
-        for ref_name, keys in (("paper", ("error", "crest_error")), ("fine", ("error_vs_fine", "crest_vs_fine"))):
-            ref = next((r for r in group if r["preset"] == ref_name and "gauge" in r), None)
-            for row in group:
-                if ref is not None and row is not ref and "gauge" in row:
-                    row.update(zip(keys, gauge_errors(row, ref)))
-        rows += group
+        for seed in seeds:
+            group = []
+            for variant in variants:
+                changes = seed_changes(FINE if variant == "fine" else {"preset": variant}, seed)
+                name = f"{scene}-{variant}" + (f"-seed{seed}" if seed else "")
+                row = run_variant(folder, name, f"{scene} {variant}", scene, changes, duration, reuse, threads)
+                row.update(scene=scene, preset=variant, seed=seed)
+                if "gauge" in row:
+                    row["calm_noise_m"] = calm_noise(row)
+                group.append(row)
+            for ref_name, keys in (("paper", ("error", "crest_error")), ("fine", ("error_vs_fine", "crest_vs_fine"))):
+                ref = next((r for r in group if r["preset"] == ref_name and "gauge" in r), None)
+                for row in group:
+                    if ref is not None and row is not ref and "gauge" in row:
+                        row.update(zip(keys, gauge_errors(row, ref)))
+            rows += group
     return rows
+
+
+def crests_over_seeds(rows, ref="fine"):
+    """Per (scene, variant): the first crest of every pile, their mean and sample sd, and
+    against ``ref`` on the same piles the mean crest's relative difference with its standard
+    error (from the paired differences, so what the piles share cancels). A run's first crest
+    is one sample of a chaotic outcome: a preset is judged on its mean over piles."""
+    out = []
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        group = [r for r in rows if r["scene"] == scene and r.get("first_crest_m")]
+        ref_crest = {r["seed"]: r["first_crest_m"] for r in group if r["preset"] == ref}
+        for variant in dict.fromkeys(r["preset"] for r in group):
+            crest = {r["seed"]: r["first_crest_m"] for r in group if r["preset"] == variant}
+            values = np.array(list(crest.values()))
+            entry = {"scene": scene, "preset": variant, "crest_by_seed_m": crest, "mean_m": float(values.mean()),
+                     "sd_m": float(values.std(ddof=1)) if len(values) > 1 else None}
+            paired = [s for s in crest if s in ref_crest]
+            if variant != ref and len(paired) > 1:
+                diff = np.array([crest[s] - ref_crest[s] for s in paired])
+                ref_mean = np.mean([ref_crest[s] for s in paired])
+                entry["vs_ref"] = float(diff.mean() / ref_mean)
+                entry["vs_ref_se"] = float(diff.std(ddof=1) / np.sqrt(len(paired)) / ref_mean)
+            out.append(entry)
+    return out
+
+
+def seeds_table(summary, ref="fine"):
+    seeds = list(dict.fromkeys(s for e in summary for s in e["crest_by_seed_m"]))
+    lines = [f"| scene | preset | first crest (mm), seeds {', '.join(map(str, seeds))} | mean (sd) | "
+             f"mean vs {ref}, standard error |", "|---|---|---|---|---|"]
+    for e in summary:
+        crests = ", ".join(f"{1e3 * e['crest_by_seed_m'][s]:.1f}" if s in e["crest_by_seed_m"] else "-" for s in seeds)
+        spread = f"{1e3 * e['mean_m']:.1f}" + (f" ({1e3 * e['sd_m']:.1f})" if e["sd_m"] is not None else "")
+        vs = f"{100 * e['vs_ref']:+.1f} % +/- {100 * e['vs_ref_se']:.1f} %" if "vs_ref" in e else ""
+        lines.append(f"| {e['scene']} | {e['preset']} | {crests} | {spread} | {vs} |")
+    return "\n".join(lines)
 
 
 def preset_verdict(row):
@@ -288,28 +333,33 @@ def preset_verdict(row):
 def write_preset_outputs(target, rows, duration):
     from .plots import plt
     target.mkdir(parents=True, exist_ok=True)
-    write_csv(target / "presets.csv", rows, ("label", "scene", "preset", "threads", "steps", "wall_time_s", "cpu_time_s",
+    write_csv(target / "presets.csv", rows, ("label", "scene", "preset", "seed", "threads", "steps", "wall_time_s", "cpu_time_s",
                                              "calm_noise_m", "first_crest_m", "crest_error", "error",
                                              "crest_vs_fine", "error_vs_fine", "failed"))
-    lines = [f"| scene | preset | steps | wall (CPU) time (s) | eta RMS before the wave (mm) | first crest (mm) | "
+    lines = [f"| scene | seed | preset | steps | wall (CPU) time (s) | eta RMS before the wave (mm) | first crest (mm) | "
              f"crest vs paper | gauge RMS 0-{duration:g} s vs paper | crest vs fine | gauge RMS vs fine | targets |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        cells = [r["scene"], r["preset"], r.get("steps", ""),
+        cells = [r["scene"], r.get("seed", 0), r["preset"], r.get("steps", ""),
                  f"{r['wall_time_s']:.1f} ({r['cpu_time_s']:.1f})" if "wall_time_s" in r else "",
                  f"{1e3 * r['calm_noise_m']:.1f}" if "calm_noise_m" in r else "",
                  f"{1e3 * r['first_crest_m']:.1f}" if r.get("first_crest_m") else ""]
         cells += [f"{100 * r[k]:{'+' if k.startswith('crest') else ''}.1f} %" if k in r else ""
                   for k in ("crest_error", "error", "crest_vs_fine", "error_vs_fine")]
         lines.append("| " + " | ".join(map(str, cells + [preset_verdict(r)])) + " |")
+    if len({r.get("seed", 0) for r in rows}) > 1:
+        summary = crests_over_seeds(rows)
+        (target / "crests_over_seeds.json").write_text(json.dumps(summary, indent=2))
+        lines += ["", seeds_table(summary)]
     (target / "presets.md").write_text("\n".join(lines) + "\n")
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    seed = rows[0].get("seed", 0)  # the plot shows one pile's runs
     fig, axes = plt.subplots(len(scenes), 1, figsize=(8, 2.4 * len(scenes)), sharex=True, squeeze=False)
     for ax, scene in zip(axes[:, 0], scenes):
         for r in rows:
-            if r["scene"] == scene and "gauge" in r:
+            if r["scene"] == scene and r.get("seed", 0) == seed and "gauge" in r:
                 ax.plot(r["gauge"][:, 0], 1e3 * r["gauge"][:, 1], lw=1, label=r["preset"])
-        ax.set_title(scene, fontsize=9)
+        ax.set_title(f"{scene} (pile of seed {seed})", fontsize=9)
         ax.set_ylabel("eta (mm)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
@@ -327,7 +377,7 @@ def bench_presets(args):
     runs = args.out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     rows = preset_rows(runs, args.scenes, args.presets, args.duration, reuse=not args.rerun,
-                       threads=args.threads)
+                       threads=args.threads, seeds=args.seeds)
     table = write_preset_outputs(args.out, rows, args.duration)
     print(table)
     print(f"-> {args.out}")

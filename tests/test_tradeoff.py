@@ -4,8 +4,8 @@ preset table reports must be the error it names."""
 import numpy as np
 import pytest
 
-from taichi_dem_mps.tradeoff import (calm_noise, log_ticks, preset_rows, preset_verdict, score_slides,
-                                     write_preset_outputs)
+from taichi_dem_mps.tradeoff import (calm_noise, crests_over_seeds, log_ticks, preset_rows, preset_verdict,
+                                     score_slides, write_preset_outputs)
 
 
 def gauge_row(preset, scale, wall):
@@ -52,8 +52,38 @@ def test_preset_table_scores_against_paper_and_fine(tmp_path, monkeypatch):
     assert preset_verdict(by["fine"]) == "reference"
     assert by["fast"]["calm_noise_m"] < 1e-6  # the made-up pulse is still before 0.8 s
     table = write_preset_outputs(tmp_path / "out", rows, 2.0)
-    assert "| cobbles | fast | 1 | 10.0 (10.0) | 0.0 | 64.0 | -20.0 % |" in table
+    assert "| cobbles | 0 | fast | 1 | 10.0 (10.0) | 0.0 | 64.0 | -20.0 % |" in table
     assert (tmp_path / "out" / "presets.png").is_file() and (tmp_path / "out" / "presets.csv").is_file()
+
+
+def test_presets_over_piles_are_judged_on_their_mean_crest(tmp_path, monkeypatch):
+    """With several seeds each run starts from its seed's pile (packing.seed), and each preset's
+    mean crest is set against fine's on the same piles, with the standard error of the paired
+    differences."""
+    crest_scale = {("fast", 0): 1.10, ("fast", 1): 0.90, ("fast", 2): 1.05,
+                   ("fine", 0): 1.00, ("fine", 1): 0.95, ("fine", 2): 1.00}
+    asked = {}
+
+    def made(folder, name, label, scene, changes, duration, reuse, threads):
+        variant, seed = name.split("-")[1], int(name.split("seed")[1]) if "seed" in name else 0
+        asked[name] = changes.get("packing", {}).get("seed", 0)
+        return gauge_row(variant, crest_scale[variant, seed], 10.0)
+
+    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variant", made)
+    rows = preset_rows(tmp_path, ["cobbles"], ["fast", "fine"], 2.0, reuse=True, seeds=(0, 1, 2))
+    assert asked == {"cobbles-fast": 0, "cobbles-fine": 0, "cobbles-fast-seed1": 1, "cobbles-fine-seed1": 1,
+                     "cobbles-fast-seed2": 2, "cobbles-fine-seed2": 2}
+    by_seed = {(r["preset"], r["seed"]): r for r in rows}
+    assert np.isclose(by_seed["fast", 1]["crest_vs_fine"], 0.90 / 0.95 - 1)  # each pile against its own fine run
+    summary = {e["preset"]: e for e in crests_over_seeds(rows)}
+    crest = 0.08  # gauge_row's pulse height at scale 1
+    fast, fine = np.array([1.10, 0.90, 1.05]) * crest, np.array([1.00, 0.95, 1.00]) * crest
+    assert np.isclose(summary["fast"]["mean_m"], fast.mean()) and np.isclose(summary["fast"]["sd_m"], fast.std(ddof=1))
+    assert np.isclose(summary["fast"]["vs_ref"], fast.mean() / fine.mean() - 1)
+    assert np.isclose(summary["fast"]["vs_ref_se"], (fast - fine).std(ddof=1) / np.sqrt(3) / fine.mean())
+    assert "vs_ref" not in summary["fine"]
+    table = write_preset_outputs(tmp_path / "out", rows, 2.0)
+    assert "| cobbles | fast | 88.0, 72.0, 84.0 | 81.3 (8.3) | +3.4 % +/- 4.5 % |" in table
 
 
 def test_calm_noise_is_the_rms_before_any_wave():
