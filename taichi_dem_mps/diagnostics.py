@@ -173,10 +173,15 @@ class Slide:
         return (t, float(x[:, 0].max()), speed, thickness, submerged)
 
     def entry(self, rows):
-        """Slide figures at the first sample with a particle under the still-water level (None
-        if it never enters): front velocity (m/s), thickness (m), mass (kg/m), volume (m^2)."""
+        """Slide figures at the first sample with a particle under the still-water level and the
+        front moving downslope (None if it never enters): front velocity (m/s), thickness (m),
+        mass (kg/m), volume (m^2). A stray particle ahead of the slide can dip under the level
+        as it rebounds off the bed, and be the whole front: in the cobble mixture with the CG
+        tolerance at 1e-3 one did at 0.31 s, moving upslope at 0.42 m/s, and the slide itself
+        reached the water at 0.36 s at 1.43 m/s. That is not the slide entering, and Heller &
+        Hager's estimate has no value for a negative front velocity."""
         for t, _, speed, thickness, submerged in rows:
-            if submerged:
+            if submerged and speed > 0.0 and thickness > 0.0:
                 return {"time_s": t, "front_velocity_m_s": speed, "thickness_m": thickness,
                         "mass_kg_per_m": self.mass, "volume_m2": self.volume}
         return None

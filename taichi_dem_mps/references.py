@@ -53,6 +53,10 @@ def heller_hager_wave_height(front_velocity, thickness, mass_per_width, depth, s
     H_M = (5/9) P^0.8 h at x_M = (11/2) P^0.5 h, beyond it H = (3/4) (P X^(-1/3))^0.8 h with
     X = x/h. Fitted for slopes of 30-90 degrees: outside that, a sanity bound. Returns
     (H at x, P, H_M, x_M)."""
+    if not (front_velocity > 0.0 and thickness > 0.0 and mass_per_width > 0.0 and depth > 0.0):
+        raise ValueError("Heller & Hager's estimate needs a slide entering the water: positive front "
+                         f"velocity, thickness, mass and depth, got {front_velocity}, {thickness}, "
+                         f"{mass_per_width}, {depth}")
     h = depth
     F = front_velocity / math.sqrt(g * h)
     S = thickness / h

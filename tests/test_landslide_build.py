@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
-from taichi_dem_mps.diagnostics import WaveGauges, first_crest
+from taichi_dem_mps.diagnostics import Slide, WaveGauges, first_crest
 from taichi_dem_mps.geometry import build_layout
 from taichi_dem_mps.packing import packed_layout, packing_key, settling, settling_scene
 from taichi_dem_mps.particles import BODY, DUMMY, SEDIMENT, WALL, WATER
@@ -225,6 +225,21 @@ def test_heller_hager_matches_a_hand_calculation():
     assert P == pytest.approx(F * S ** 0.5 * M ** 0.25 * math.cos(math.radians(120 / 7)) ** 0.5)
     assert H_M == pytest.approx(5 / 9 * P ** 0.8 * 0.1)
     assert x_M < 1.275 and H == pytest.approx(0.75 * (P * 12.75 ** (-1 / 3)) ** 0.8 * 0.1)
+
+
+def test_the_slide_enters_when_its_front_moves_into_the_water():
+    """A stray particle rebounding under the level ahead of the slide (the front moving
+    upslope: these rows are the cobble mixture's with the CG tolerance at 1e-3) is not the
+    slide's entry, and Heller & Hager's estimate refuses a front that is not moving in."""
+    rows = [(0.30, -0.279, 2.097, 0.0069, 0), (0.31, -0.272, -0.421, 0.0017, 1),
+            (0.32, -0.276, 1.235, 0.0348, 0), (0.36, -0.274, 1.434, 0.0428, 1)]
+    slide = Slide.__new__(Slide)
+    slide.mass, slide.volume = 79.5, 0.03
+    assert slide.entry(rows) == {"time_s": 0.36, "front_velocity_m_s": 1.434, "thickness_m": 0.0428,
+                                 "mass_kg_per_m": 79.5, "volume_m2": 0.03}
+    assert slide.entry(rows[:3]) is None
+    with pytest.raises(ValueError, match="positive front velocity"):
+        heller_hager_wave_height(-0.421, 0.0017, 79.5, 0.1, 20.0, 1.275)
 
 
 @pytest.mark.parametrize("output, needle", [({"gauges": {"level": 0.1}}, "output.gauges.x: missing"),
