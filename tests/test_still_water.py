@@ -31,8 +31,11 @@ AT_REST = 0.01  # m/s RMS: the bound of the 60 s still-water test (tests/test_ex
 
 def run_for_3_s(scene, layout=None):
     """Sampled every 10 ms: t, bottom pressure, kinetic energy, RMS speed; with the largest
-    count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift."""
-    sim = Simulation(scene, layout=layout)
+    count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift.
+    One thread, so the run is the same every time: on two threads the float sums land in
+    another order each run, and three runs of the settled start read the last second's bottom
+    pressure at +0.4, -1.2 and -3.6 % (one thread: -1.4 %, at f57196e)."""
+    sim = Simulation(scene, layout=layout, threads=1)
     recs = {r.name: r for r in recorders_for(sim)}
     water = sim.layout.kind == WATER
     x0 = sim.layout.x[water]
@@ -69,7 +72,7 @@ def lattice_run():
 def settled_run(tmp_path_factory):
     scene = load_scene("still_water")
     assert scene.packing.fluid_time == 3.0
-    packing = packed_layout(scene, tmp_path_factory.mktemp("cache"))
+    packing = packed_layout(scene, tmp_path_factory.mktemp("cache"), threads=1)
     return run_for_3_s(scene, packing.layout)
 
 
