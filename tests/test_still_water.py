@@ -9,7 +9,8 @@ the surface flagged free-surface after 0.5 s. Not met there: the largest drift s
 sideways into another arrangement in the first 1.5-3 s and then stay; an expected failure below.
 
 The scene lets the water settle from the lattice for 3 s first (``packing.fluid_time``); from
-that state all the criteria hold over the next 3 s, drift below l0 included (0.19 l0 measured),
+that state all the criteria hold over the next 3 s, drift below l0 included (0.46 l0 at one thread at e66cf19;
+0.20 and 0.85 l0 in two runs on two threads),
 and the water stays at rest.
 """
 
@@ -110,7 +111,7 @@ def test_particles_drift_less_than_l0_from_the_lattice(lattice_run):
 
 
 def test_settled_water_drifts_less_than_l0(settled_run):
-    """Measured 0.19 l0 over the 3 s (one thread and all threads)."""
+    """Measured 0.46 l0 over the 3 s at one thread (e66cf19); 0.19 l0 at 0bc16c3."""
     assert settled_run.drift < 1.0, f"max drift {settled_run.drift:.2f} l0"
 
 
