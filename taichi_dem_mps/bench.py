@@ -16,7 +16,7 @@ import time
 
 from pathlib import Path
 
-from .compare import SCENES as LANDSLIDES
+from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import SimulationFailure
 from .scene import REPO_RENDERS
@@ -148,8 +148,8 @@ def main(argv=None):
                          help="piles to run each scene from (packing.seed; default 0); with more than one, "
                               "each preset's mean first crest over them against fine's")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    if args.what == "presets" and (min(args.seeds) < 0 or len(set(args.seeds)) < len(args.seeds)):
-        presets.error(f"--seeds: distinct whole numbers >= 0, got {args.seeds}")
+    if args.what == "presets":
+        check_seeds(presets, args.seeds)
     {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
     return 0
 

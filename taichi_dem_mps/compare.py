@@ -37,9 +37,14 @@ def parse_args(argv):
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
                     help="pile realisations to run each scene from (packing.seed; default 0)")
     args = ap.parse_args(argv)
-    if any(seed < 0 for seed in args.seeds) or len(set(args.seeds)) < len(args.seeds):
-        ap.error(f"--seeds: distinct whole numbers >= 0, got {args.seeds}")
+    check_seeds(ap, args.seeds)
     return args
+
+
+def check_seeds(parser, seeds):
+    """--seeds must name distinct piles (packing.seed >= 0); else the parser's error, exit 2."""
+    if any(seed < 0 for seed in seeds) or len(set(seeds)) < len(seeds):
+        parser.error(f"--seeds: distinct whole numbers >= 0, got {seeds}")
 
 
 def run_folder(renders, name, seed):
