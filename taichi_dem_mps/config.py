@@ -64,6 +64,13 @@ class SolverConfig:
     # "constraint" (the number-density constraint force, Suzuki et al. 2007; keeps still water
     # at rest, see scenes/still_water.toml). The dam break was measured with "minimum".
     pressure_gradient: str = "minimum"
+    # Source of the pressure Poisson equation (pressure.py): "density", the number-density
+    # deviation alone (SPEC 5.4, the paper's), or "mixed" (Tanaka & Masunaga 2010): the velocity
+    # divergence of u* plus the deviation weighed by ``relaxation``. The density source feeds on
+    # the step: still water from its lattice at dt = 5e-5 s (constraint gradient, re_n 3.1,
+    # relaxation 0.1) stirs to 0.42 m/s RMS in 0.5 s where at 1 ms it stays at 0.012; mixed, at
+    # relaxation 0.01, it stays at 0.016 (tests/test_still_water.py).
+    pressure_source: str = "density"
 
 
 @dataclass(frozen=True)
@@ -377,6 +384,7 @@ def _solver(table, path="solver"):
         "max_neighbours": lambda v, p: _number(v, p, integer=True, minimum=8, maximum=512),
         "max_speed": lambda v, p: _number(v, p, positive=True),
         "pressure_gradient": lambda v, p: _string(v, p, ("minimum", "constraint")),
+        "pressure_source": lambda v, p: _string(v, p, ("density", "mixed")),
     }
     cfg = _dataclass_table(SolverConfig, table, path, checks)
     if cfg.re_laplacian < cfg.re_number_density:

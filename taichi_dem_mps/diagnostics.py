@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from .config import GaugeOutput
+from .config import ConfigError, GaugeOutput
 from .particles import BODY, SEDIMENT, WALL, WATER
 
 
@@ -37,11 +37,15 @@ class BottomPressure:
         lay = sim.layout
         l0 = sim.scene.solver.l0
         fluid = np.isin(lay.kind, (WATER, SEDIMENT))
-        y0 = lay.x[fluid, 1].min() - l0
-        self.rows = np.flatnonzero((lay.kind == WALL) & (np.abs(lay.x[:, 1] - y0) < 0.25 * l0)
-                                   & (lay.x[:, 0] >= cfg.x[0]) & (lay.x[:, 0] <= cfg.x[1]))
-        if self.rows.size == 0:
-            raise ValueError("output.bottom_pressure.x: no bottom wall particle in that range")
+        # the top wall row under the fluid: found from the walls, not as "one l0 below the
+        # lowest fluid particle", which a start whose water has been pressed into the floor
+        # (settled at too short a step for its pressure source) misses
+        under = ((lay.kind == WALL) & (lay.x[:, 0] >= cfg.x[0]) & (lay.x[:, 0] <= cfg.x[1])
+                 & (lay.x[:, 1] < lay.x[fluid, 1].min()))
+        if not under.any():
+            raise ConfigError("output.bottom_pressure.x: no bottom wall particle under the fluid in that range")
+        y0 = lay.x[under, 1].max()
+        self.rows = np.flatnonzero(under & (np.abs(lay.x[:, 1] - y0) < 0.25 * l0))
         # the weight of the fluid columns over the row, per unit area: sum rho g l0 over each
         # column (rho_w g h_w + rho_s g h_s for layers), averaged over the row's columns
         rho = np.array([m.density for m in lay.materials])

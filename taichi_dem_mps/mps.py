@@ -256,6 +256,20 @@ class MPSStages:
                 self.pt.surface[i] = 0
 
     @ti.func
+    def velocity_divergence(self, i):
+        """<div u>_i = (d/n0) sum_j (u_j - u_i).r_ij w(r_ij, re_n) / |r_ij|^2 over i's list, from the
+        geometry compute_number_density stored; fixed particles enter with their velocity (zero,
+        or a gate's), so a wall is felt as one that does not move."""
+        xi = self.pt.x[i]
+        vi = self.pt.v[i]
+        s = ti.cast(0.0, self.pt.real)
+        for k in range(self.cells.nbr_count[i]):
+            j = self.cells.nbr[i, k]
+            inv_r = self.pair_inv_r[i, k]
+            s += (self.pt.v[j] - vi).dot(self.pt.x[j] - xi) * self.pair_w[i, k] * inv_r * inv_r
+        return s * DIM / self.c.n0
+
+    @ti.func
     def laplacian_weight(self, i, k):
         """w(r, re_lap) of list pair k of particle i, from the geometry compute_number_density
         stored."""

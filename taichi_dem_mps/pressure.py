@@ -10,6 +10,16 @@ diagonally dominant wherever a row touches the free surface. The compressibility
 (1/Pa, Ikeda et al. 2001) makes every row strictly dominant, so also a closed body of fluid has
 a unique solution. ``gamma`` is the relaxation factor of the source.
 
+With ``source = "mixed"`` (Tanaka & Masunaga 2010) the right-hand side is
+
+    -(1/dt) <div u*>_i + (gamma/dt^2) (n*_i - n0)/n0
+
+The density deviation alone turns every step's number-density noise into a correction velocity
+of order (noise) l0/dt, so a short step stirs the water (solver.pressure_source); the
+divergence of u* asks of the step only what it can do, and the small density term keeps the
+volume from drifting. n* already holds the step's compression, so the divergence counts
+(1 + gamma) times against n^k's form: 1 % at the gamma that form takes (0.01).
+
 Solved with preconditioned conjugate gradients in kernels, warm-started from the last step's
 pressure, to a relative residual <= tolerance (|b - Ap| / |b| for the per-phase driver; the same
 for the SSOR-split system in the one-kernel driver); the matrix rows sit next to the neighbour
@@ -31,7 +41,7 @@ SSOR_OMEGA = 1.5
 @ti.data_oriented
 class PressureSolver:
     def __init__(self, particles, cells, mps, constants, compressibility, relaxation, tolerance,
-                 max_iterations, reference_density, one_kernel):
+                 max_iterations, reference_density, one_kernel, source):
         self.pt = particles
         self.cells = cells
         self.mps = mps  # its pair geometry gives the matrix's weights
@@ -42,6 +52,7 @@ class PressureSolver:
         self.max_iterations = int(max_iterations)
         self.reference_density = float(reference_density)
         self.one_kernel = bool(one_kernel)
+        self.source = source  # "density" or "mixed": see the module's docstring
         n = particles.n_particles
         real = particles.real
         self.unknown = ti.field(ti.i32, n)
@@ -107,7 +118,10 @@ class PressureSolver:
                 self.n_lower[i] = lower
                 self.n_upper[i] = upper
                 self.diag[i] = diag
-                self.b[i] = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
+                b = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
+                if ti.static(self.source == "mixed"):
+                    b -= self.mps.velocity_divergence(i) / dt[None]
+                self.b[i] = b
             else:
                 self.diag[i] = 1.0
                 self.b[i] = 0.0

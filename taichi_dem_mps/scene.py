@@ -484,6 +484,8 @@ def run(args):
         packing = start_from_packing(scene, args)
         sim = Simulation(scene, arch=args.arch, threads=args.threads,
                          layout=packing.layout if packing else None)
+        for warning in sim.warnings:
+            print(warning, file=sys.stderr)
         if ckpt is not None:
             ckpt.restore(sim)
         build_s = time.perf_counter() - t0
@@ -544,6 +546,7 @@ def run(args):
             "dt_min_s": sim.dt_min,
             "dt_max_s": sim.dt_max,
             "steps_reduced_by_limits": sim.reduced_steps,
+            "warnings": sim.warnings,
             "fluid_put_back_out_of_walls": int(sim.wall_guard.pushed[None]),
             "dem_substeps": sim.dem.substeps if sim.dem is not None else 0,
             "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),

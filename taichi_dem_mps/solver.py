@@ -34,6 +34,25 @@ class BlowUp(SimulationFailure):
     """A particle went non-finite, faster than solver.max_speed, or out of the tank."""
 
 
+# The shortest step the density source holds still water at, at l0 = 0.01 m with the balanced
+# operators. RMS speed from the lattice 0.5 s on: 0.012 m/s at dt = 1 ms, 0.016 at 0.25 ms,
+# 0.028 at 0.1 ms, 0.42 at 0.05 ms (from the settled water 0.35 m/s within 10 ms there, where
+# the mixed source reads 0.013 and decays: tests/test_still_water.py). A choice between the last
+# two measured steps; the limit is not known at other spacings.
+DENSITY_SOURCE_SHORTEST_STEP = 1e-4  # s
+
+
+def short_step_warning(solver):
+    """What to tell the user about a step too short for the density source (None if it is not):
+    its correction velocity grows as 1/dt, and such a run stirs water that should be at rest."""
+    if solver.pressure_source != "density" or solver.dt >= DENSITY_SOURCE_SHORTEST_STEP:
+        return None
+    return (f"warning: solver.dt = {solver.dt:.3g} s is below {DENSITY_SOURCE_SHORTEST_STEP:g} s, the "
+            f"shortest step the density source of the pressure equation was measured to hold "
+            f"still water at (l0 = 0.01 m); expect the water to stir. Set solver.pressure_source "
+            f"= \"mixed\" (with solver.relaxation about 0.01) for steps this short.")
+
+
 class StageProfile:
     """Wall time and call count of each stage (CPU kernels run synchronously, so a
     perf_counter around the launch measures the work)."""
@@ -83,7 +102,7 @@ class Simulation:
         self.pressure = PressureSolver(self.particles, self.cells, self.mps, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
-                                       self.pressure_in_one_kernel(arch))
+                                       self.pressure_in_one_kernel(arch), s.pressure_source)
         self.mps.u_max[None] = 0.0  # the store starts at rest
         self.mps.close_rate[None] = 0.0
         self.walls = WallSegments(lay.wall_segments, self.real)
@@ -93,6 +112,7 @@ class Simulation:
         self.t = 0.0
         self.steps = 0
         self.reduced_steps = 0
+        self.warnings = [w for w in (short_step_warning(s),) if w]
         self.dt_min = float("inf")
         self.dt_max = 0.0
         self.pressure_iterations = 0

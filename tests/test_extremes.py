@@ -2,6 +2,7 @@
 adapts or a refusal that names the limit, never NaN or silent garbage; and the solver is assembled
 from what the scene contains."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -120,6 +121,20 @@ def test_a_pair_closing_head_on_gets_a_step_that_closes_half_its_distance():
     limit, why = sim.step_limit(sim.mps.u_max[None], rate)
     assert "closing pair" in why and abs(limit - 0.5 / rate) < 1e-15
     assert abs(sim.step() - 0.5 / rate) < 1e-12 and sim.reduced_steps == 1
+
+
+@pytest.mark.parametrize("dt, source, warned", [(5e-5, "density", True), (1e-4, "density", False),
+                                                 (5e-5, "mixed", False)])
+def test_a_step_too_short_for_the_density_source_is_warned_of(dt, source, warned):
+    """Below solver.DENSITY_SOURCE_SHORTEST_STEP the density source stirs still water
+    (tests/test_still_water.py): the run says so, names the knob that holds it, and records it
+    in summary.json. The run goes on: the paper preset's step is 5e-5 s."""
+    scene = load_scene("still_water")
+    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, dt=dt, pressure_source=source))
+    warnings = Simulation(scene).warnings
+    assert bool(warnings) == warned
+    if warned:
+        assert "solver.dt" in warnings[0] and 'pressure_source = "mixed"' in warnings[0]
 
 
 def test_a_step_past_the_viscous_limit_is_refused_when_it_may_not_adapt():

@@ -79,6 +79,22 @@ def test_pressure_matrix_laplacian_of_quadratic_field(precision):
     assert err < 0.05, f"PPE Laplacian off by {100 * err:.2f} %"
 
 
+def test_mixed_source_is_minus_the_divergence_of_a_linear_field(precision):
+    """The mixed source (Tanaka & Masunaga 2010) at dt = 1, where the lattice holds n = n0, is
+    -<div u>: for u = A x on a lattice the MPS divergence is trace(A) exactly, the lattice's
+    sum of r r^T w / r^2 being (n0 / d) I."""
+    sim = build(precision, pressure_source="mixed", relaxation=0.01)
+    x = sim.layout.x
+    A = np.array([[0.8, -1.2], [0.7, 0.4]])  # 1/s; div u = 1.2
+    dtype = sim.particles.v.to_numpy().dtype
+    sim.particles.v.from_numpy((x @ A.T).astype(dtype))
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    sim.pressure.assemble(sim.dt)
+    div = -sim.pressure.b.to_numpy().astype(np.float64)[interior(sim)]
+    err = np.abs(div - np.trace(A)).max() / np.trace(A)
+    assert err < 1e-4, f"divergence off by {100 * err:.4f} %"
+
+
 def test_lattice_number_density_is_n0(precision):
     sim = build(precision)
     sim.mps.compute_number_density(sim.scene.solver.surface_beta)

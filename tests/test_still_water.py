@@ -30,7 +30,7 @@ RHO_G_H = 1000.0 * 9.81 * 0.3
 AT_REST = 0.01  # m/s RMS: the bound of the 60 s still-water test (tests/test_extremes.py)
 
 
-def run_for_3_s(scene, layout=None):
+def run_for(scene, layout=None, duration=3.0):
     """Sampled every 10 ms: t, bottom pressure, kinetic energy, RMS speed; with the largest
     count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift.
     One thread, so the run is the same every time: on two threads the float sums land in
@@ -46,7 +46,7 @@ def run_for_3_s(scene, layout=None):
     deep_surface = escaped = 0
     finite = True
     k = 0
-    while sim.t < 3.0 - 1e-9:
+    while sim.t < duration - 1e-9:
         k += 1
         sim.advance_to(k * 0.01)
         snap = sim.particles.snapshot()
@@ -66,15 +66,19 @@ def run_for_3_s(scene, layout=None):
 @pytest.fixture(scope="module")
 def lattice_run():
     scene = load_scene("still_water")
-    return run_for_3_s(dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.0)))
+    return run_for(dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.0)))
 
 
 @pytest.fixture(scope="module")
-def settled_run(tmp_path_factory):
+def settled_layout(tmp_path_factory):
     scene = load_scene("still_water")
     assert scene.packing.fluid_time == 3.0
-    packing = packed_layout(scene, tmp_path_factory.mktemp("cache"), threads=1)
-    return run_for_3_s(scene, packing.layout)
+    return packed_layout(scene, tmp_path_factory.mktemp("cache"), threads=1).layout
+
+
+@pytest.fixture(scope="module")
+def settled_run(settled_layout):
+    return run_for(load_scene("still_water"), settled_layout)
 
 
 @pytest.fixture(params=["lattice", "settled"])
@@ -119,3 +123,38 @@ def test_settled_water_stays_at_rest(settled_run):
     """RMS speed 3.0-3.1 mm/s throughout (the jitter MPS particles keep at rest)."""
     speed = settled_run.rows[:, 3]
     assert speed.max() < AT_REST, f"RMS speed up to {speed.max():.4f} m/s"
+
+
+# A step 20 times shorter than the scene's (the paper's dt), from the settled water, on each source
+# of the pressure equation (config.SolverConfig.pressure_source).
+SHORT_STEP = 5e-5  # s
+
+
+def short_step_run(settled_layout, duration, **solver):
+    scene = load_scene("still_water")
+    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, dt=SHORT_STEP, **solver))
+    return run_for(scene, settled_layout, duration)
+
+
+def test_the_density_source_stirs_the_water_at_a_short_step(settled_layout):
+    """What solver.short_step_warning tells a user: the density deviation's correction grows as
+    1/dt, and at 5e-5 s the water is stirred at once. Measured 0.35 m/s RMS at 10 ms and
+    0.29-0.44 m/s to 0.3 s, the bottom pressure swinging -100 to +23 %."""
+    run = short_step_run(settled_layout, 0.05)
+    assert run.rows[:, 3].min() > 10 * AT_REST, f"RMS speed from {run.rows[:, 3].min():.4f} m/s"
+
+
+def test_the_mixed_source_holds_the_water_at_a_short_step(settled_layout):
+    """The mixed source (Tanaka & Masunaga 2010) at relaxation 0.01: the start-up jolt of the
+    new step (0.013 m/s at 10 ms) decays, and the issue's criteria hold. Measured over 0.3 s:
+    RMS 0.0064 m/s at the end, bottom pressure +1.9 to +2.4 % over the last 0.1 s, largest drift
+    0.75 l0."""
+    run = short_step_run(settled_layout, 0.3, pressure_source="mixed", relaxation=0.01)
+    assert run.finite and run.escaped == 0
+    t, p, speed = run.rows[:, 0], run.rows[:, 1], run.rows[:, 3]
+    last = t > 0.2
+    assert speed[last].max() < AT_REST, f"RMS speed up to {speed[last].max():.4f} m/s"
+    assert speed[-1] < speed[0], f"RMS speed {speed[0]:.4f} -> {speed[-1]:.4f} m/s"
+    mean = p[last].mean()
+    assert abs(mean - RHO_G_H) / RHO_G_H < 0.03, f"{mean:.0f} Pa against rho g h = {RHO_G_H:.0f} Pa"
+    assert run.drift < 1.0, f"max drift {run.drift:.2f} l0"
