@@ -235,7 +235,8 @@ class SceneConfig:
 
 # Bundles of the accuracy knobs (SPEC 9), chosen by a scene's top-level ``preset`` or by
 # ``--preset``; a knob the scene file sets beside its preset, or the command line sets beside
-# ``--preset``, wins over the bundle.
+# ``--preset``, wins over the bundle. Each bundle names its pressure source, so a packing that
+# runs with a preset's knobs (PackingConfig.preset) keeps it whatever source the run is given.
 PRESETS = {
     # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
@@ -245,7 +246,8 @@ PRESETS = {
     # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
     # (at 3106570; not looked into: likely the pile's spacings, settled at re_n 3.1, read at 2.1).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
-                         "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4},
+                         "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4,
+                         "pressure_source": "density"},
               "dem": {"substeps": 100}},
     # What the shipped two-fluid and landslide scenes use: dt = 1 ms, the constraint-force gradient
     # with the still-water settings (scenes/still_water.toml: re_n 3.1, relaxation 0.1), the
@@ -253,7 +255,7 @@ PRESETS = {
     # fast settle their piles with these knobs, so both start from one pile (PackingConfig.preset).
     "balanced": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
                             "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.1,
-                            "pressure_tolerance": 1e-4},
+                            "pressure_tolerance": 1e-4, "pressure_source": "density"},
                  "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
     # A longer step and a looser solve: dt = 1.5 ms, 40 substeps (dem.suggest_substeps: 39 for 30
     # DEM steps per contact time), CG to 1e-3. At 2 ms a splash particle left the landslide tank
@@ -263,7 +265,7 @@ PRESETS = {
     # hence 0.3.
     "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
                         "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
-                        "pressure_tolerance": 1e-3},
+                        "pressure_tolerance": 1e-3, "pressure_source": "density"},
              "dem": {"substeps": 40}, "packing": {"preset": "balanced"}},
 }
 

@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from taichi_dem_mps.config import ConfigError, load_scene, scene_from_dict
+from taichi_dem_mps.config import SCENES_DIR, ConfigError, load_scene, scene_from_dict
 from taichi_dem_mps.dem import DEMStepError
 from taichi_dem_mps.diagnostics import recorders_for
+from taichi_dem_mps.packing import packing_key, settling_scene
 from taichi_dem_mps.particles import SEDIMENT, WATER
 from taichi_dem_mps.solver import Simulation, StepLimitError
 
@@ -203,6 +204,18 @@ def test_presets_set_the_knobs_and_a_knob_set_alone_wins(preset, tmp_path):
                     '[[walls]]\nbox = [[-0.1, -0.1], [0.4, 0.0]]\n')
     mine = load_scene(path)
     assert mine.solver.dt == 3e-4 and mine.dem.substeps == scene.dem.substeps
+
+
+def test_a_pile_settles_with_its_presets_source_whatever_the_run_uses(tmp_path):
+    """A landslide run on the mixed source at a short step still starts from the pile the
+    balanced knobs settle (packing.preset), as fine's and the presets' runs do."""
+    path = tmp_path / "mixed.toml"
+    path.write_text(f'base = "{(SCENES_DIR / "sediment_fluid").as_posix()}"\npreset = "balanced"\n'
+                    '[solver]\ndt = 1e-4\npressure_source = "mixed"\nrelaxation = 0.01\n')
+    mixed, balanced = load_scene(path), load_scene("sediment_fluid", "balanced")
+    assert mixed.solver.pressure_source == "mixed"
+    assert settling_scene(mixed).solver == settling_scene(balanced).solver
+    assert packing_key(mixed) == packing_key(balanced)
 
 
 def test_an_unknown_preset_is_refused():
