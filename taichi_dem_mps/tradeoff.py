@@ -45,6 +45,9 @@ SLIDE = [
 ]
 FULL_EXTRA = [
     ("dam l0=0.005", "dam_break", {"solver": {"l0": 0.005}}),
+    # converged in dt: 11.7 % at 0.1 ms and at 0.05 ms (README, Validation)
+    ("dam l0=0.01 mixed source dt 0.1 ms", "dam_break",
+     {"solver": {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}}),
     ("slide paper", "sediment_fluid_cobbles", {"preset": "paper"}),
 ]
 DAM_DURATION = 0.5  # s: the front passes the last Martin & Moyce point (T = 3.2) by 0.37 s
