@@ -240,9 +240,9 @@ class SceneConfig:
 PRESETS = {
     # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
-    # Faithful, not the most accurate here: that gradient stirs the landslide tank's water (eta RMS
-    # 6.1-8.7 mm at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced;
-    # bench presets). Its packing runs with these knobs: from the pile the balanced knobs settle,
+    # Faithful, not the most accurate here: it stirs the landslide tank's water (eta RMS 6.1-8.7 mm
+    # at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced; bench presets),
+    # the gradient and, at this step, the density source too (solver.short_step_warning). Its packing runs with these knobs: from the pile the balanced knobs settle,
     # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
     # (at 3106570; not looked into: likely the pile's spacings, settled at re_n 3.1, read at 2.1).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
