@@ -69,7 +69,8 @@ class SolverConfig:
     # divergence of u* plus the deviation weighed by ``relaxation``. The density source feeds on
     # the step: still water from its lattice at dt = 5e-5 s (constraint gradient, re_n 3.1,
     # relaxation 0.1) stirs to 0.42 m/s RMS in 0.5 s where at 1 ms it stays at 0.012; mixed, at
-    # relaxation 0.01, it stays at 0.016 (tests/test_still_water.py).
+    # relaxation 0.01, it stays at 0.016 (from the settled water: 0.0064 m/s after 0.3 s,
+    # tests/test_still_water.py).
     pressure_source: str = "density"
 
 
@@ -242,7 +243,8 @@ PRESETS = {
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
     # Faithful, not the most accurate here: it stirs the landslide tank's water (eta RMS 6.1-8.7 mm
     # at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced; bench presets),
-    # the gradient and, at this step, the density source too (solver.short_step_warning). Its packing runs with these knobs: from the pile the balanced knobs settle,
+    # the gradient and, at this step, the density source too (solver.short_step_warning).
+    # Its packing runs with these knobs: from the pile the balanced knobs settle,
     # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
     # (at 3106570; not looked into: likely the pile's spacings, settled at re_n 3.1, read at 2.1).
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
