@@ -21,7 +21,7 @@ from .config import load_scene, scene_from_dict
 from .failures import SimulationFailure
 from .scene import REPO_RENDERS
 from .solver import Simulation, StageProfile
-from .tradeoff import BENCH_VARIANTS, bench_presets, bench_tradeoff
+from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 
 
 def machine():
@@ -138,8 +138,9 @@ def main(argv=None):
     trade.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
     presets = sub.add_parser("presets", help="each preset on the four landslides: wall time and crest against paper")
     presets.add_argument("--scenes", nargs="+", default=list(LANDSLIDES), choices=LANDSLIDES)
-    presets.add_argument("--presets", nargs="+", default=list(BENCH_VARIANTS), choices=BENCH_VARIANTS,
-                         help="presets, and 'fine' (the balanced operators at dt = 0.25 ms, a reference)")
+    presets.add_argument("--presets", nargs="+", default=list(BENCH_VARIANTS), choices=BENCH_CHOICES,
+                         help="presets, 'fine' (the balanced operators at dt = 0.25 ms, a reference) and, "
+                              "only when named, 'mixed' (the same at 0.1 ms on the mixed pressure source)")
     presets.add_argument("--duration", type=float, default=5.0)
     presets.add_argument("--rerun", action="store_true", help="run again what args.out/runs/ holds")
     presets.add_argument("--out", type=Path, default=REPO_RENDERS / "presets")

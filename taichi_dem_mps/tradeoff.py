@@ -239,7 +239,14 @@ PRESET_TARGETS = {"paper": (900.0, None), "balanced": (90.0, 0.05), "fast": (30.
 # carries that noise; this one has the other presets' operators. It is a finer run, not a
 # converged one: the relaxation acts per step, and the crest still moves with dt (README).
 FINE = {"preset": "balanced", "solver": {"dt": 2.5e-4}}
-BENCH_VARIANTS = tuple(PRESETS) + ("fine",)
+# A third, on request only (--presets ... mixed): the balanced operators at dt = 0.1 ms on the
+# short-step pressure source (config.SolverConfig.pressure_source), from the balanced pile. The
+# dam break converges in dt on it (README, Validation); over nine landslide piles fine read
+# -7.1 % +/- 3.1 % from its first crest (README, Presets).
+MIXED = {"preset": "balanced", "solver": {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}}
+REFERENCE_VARIANTS = {"fine": FINE, "mixed": MIXED}
+BENCH_VARIANTS = tuple(PRESETS) + ("fine",)  # what bench presets runs by default
+BENCH_CHOICES = tuple(PRESETS) + tuple(REFERENCE_VARIANTS)
 # Before this time no slide's wave has reached the gauge at x = 1 m (the earliest, sediment fluid
 # alone, rises from 0.9 s; renders/landslide_fig5.png): eta there is the tank's own agitation.
 CALM_UNTIL = 0.8  # s
@@ -268,7 +275,7 @@ def preset_rows(folder, scenes, variants, duration, reuse, threads=1, seeds=(0,)
         for seed in seeds:
             group = []
             for variant in variants:
-                changes = seed_changes(FINE if variant == "fine" else {"preset": variant}, seed)
+                changes = seed_changes(REFERENCE_VARIANTS.get(variant, {"preset": variant}), seed)
                 name = f"{scene}-{variant}" + (f"-seed{seed}" if seed else "")
                 row = run_variant(folder, name, f"{scene} {variant}", scene, changes, duration, reuse, threads)
                 row.update(scene=scene, preset=variant, seed=seed)

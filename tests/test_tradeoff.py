@@ -4,8 +4,11 @@ preset table reports must be the error it names."""
 import numpy as np
 import pytest
 
-from taichi_dem_mps.tradeoff import (calm_noise, crests_over_seeds, log_ticks, preset_rows, preset_verdict,
-                                     score_slides, write_preset_outputs)
+from taichi_dem_mps.config import load_scene
+from taichi_dem_mps.packing import packing_key
+from taichi_dem_mps.tradeoff import (FINE, MIXED, calm_noise, crests_over_seeds, log_ticks, preset_rows,
+                                     preset_verdict, score_slides, seed_changes, variant_file,
+                                     write_preset_outputs)
 
 
 def gauge_row(preset, scale, wall):
@@ -98,3 +101,12 @@ def test_wall_time_axis_gets_three_to_eight_ticks_inside_it(lo, hi):
     ticks = log_ticks(lo, hi)
     assert 3 <= len(ticks) <= 8, ticks
     assert all(lo <= t <= hi for t in ticks) and ticks == sorted(ticks)
+
+
+def test_the_mixed_reference_runs_fines_pile_at_a_short_step_on_the_mixed_source(tmp_path):
+    """bench presets --presets ... mixed: the same pile as fine's and the presets' (seed 1
+    here), at dt = 0.1 ms on the mixed pressure source."""
+    mixed = load_scene(variant_file(tmp_path, "m", "sediment_fluid", seed_changes(MIXED, 1), 2.0))
+    fine = load_scene(variant_file(tmp_path, "f", "sediment_fluid", seed_changes(FINE, 1), 2.0))
+    assert (mixed.solver.dt, mixed.solver.pressure_source, mixed.packing.seed) == (1e-4, "mixed", 1)
+    assert packing_key(mixed) == packing_key(fine)
