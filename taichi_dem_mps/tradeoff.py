@@ -43,11 +43,13 @@ SLIDE = [
     ("slide tol 1e-3", "sediment_fluid_cobbles", {"solver": {"pressure_tolerance": 1e-3}}),
     ("slide float32", "sediment_fluid_cobbles", {"solver": {"precision": "float32"}}),
 ]
+# The short-step pressure source (config.SolverConfig.pressure_source) at 0.1 ms, with the
+# relaxation that held still water there (README, Method): the dam break converges in dt on it,
+# 11.7 % at 0.1 ms and at 0.05 ms (README, Validation).
+SHORT_STEP_SOLVER = {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}
 FULL_EXTRA = [
     ("dam l0=0.005", "dam_break", {"solver": {"l0": 0.005}}),
-    # converged in dt: 11.7 % at 0.1 ms and at 0.05 ms (README, Validation)
-    ("dam l0=0.01 mixed source dt 0.1 ms", "dam_break",
-     {"solver": {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}}),
+    ("dam l0=0.01 mixed source dt 0.1 ms", "dam_break", {"solver": SHORT_STEP_SOLVER}),
     ("slide paper", "sediment_fluid_cobbles", {"preset": "paper"}),
 ]
 DAM_DURATION = 0.5  # s: the front passes the last Martin & Moyce point (T = 3.2) by 0.37 s
@@ -239,11 +241,10 @@ PRESET_TARGETS = {"paper": (900.0, None), "balanced": (90.0, 0.05), "fast": (30.
 # carries that noise; this one has the other presets' operators. It is a finer run, not a
 # converged one: the relaxation acts per step, and the crest still moves with dt (README).
 FINE = {"preset": "balanced", "solver": {"dt": 2.5e-4}}
-# A third, on request only (--presets ... mixed): the balanced operators at dt = 0.1 ms on the
-# short-step pressure source (config.SolverConfig.pressure_source), from the balanced pile. The
-# dam break converges in dt on it (README, Validation); over nine landslide piles fine read
-# -7.1 % +/- 3.1 % from its first crest (README, Presets).
-MIXED = {"preset": "balanced", "solver": {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}}
+# A third, on request only (--presets ... mixed): the balanced operators on SHORT_STEP_SOLVER,
+# from the balanced pile. Over nine landslide piles fine read -7.1 % +/- 3.1 % from its first
+# crest (README, Presets).
+MIXED = {"preset": "balanced", "solver": SHORT_STEP_SOLVER}
 REFERENCE_VARIANTS = {"fine": FINE, "mixed": MIXED}
 BENCH_VARIANTS = tuple(PRESETS) + ("fine",)  # what bench presets runs by default
 BENCH_CHOICES = tuple(PRESETS) + tuple(REFERENCE_VARIANTS)
@@ -291,39 +292,75 @@ def preset_rows(folder, scenes, variants, duration, reuse, threads=1, seeds=(0,)
     return rows
 
 
-def crests_over_seeds(rows, ref="fine"):
+def crests_over_seeds(rows, refs=("fine",)):
     """Per (scene, variant): the first crest of every pile, their mean and sample sd, and
-    against ``ref`` on the same piles the mean crest's relative difference with its standard
-    error (from the paired differences, so what the piles share cancels). A run's first crest
-    is one sample of a chaotic outcome: a preset is judged on its mean over piles."""
+    against each of ``refs`` run on the same piles the mean crest's relative difference with its
+    standard error (from the paired differences, so what the piles share cancels), under
+    ``vs[ref]``. A run's first crest is one sample of a chaotic outcome: a preset is judged on
+    its mean over piles."""
     out = []
     for scene in dict.fromkeys(r["scene"] for r in rows):
         group = [r for r in rows if r["scene"] == scene and r.get("first_crest_m")]
-        ref_crest = {r["seed"]: r["first_crest_m"] for r in group if r["preset"] == ref}
-        for variant in dict.fromkeys(r["preset"] for r in group):
-            crest = {r["seed"]: r["first_crest_m"] for r in group if r["preset"] == variant}
+        crests = {v: {r["seed"]: r["first_crest_m"] for r in group if r["preset"] == v}
+                  for v in dict.fromkeys(r["preset"] for r in group)}
+        for variant, crest in crests.items():
             values = np.array(list(crest.values()))
             entry = {"scene": scene, "preset": variant, "crest_by_seed_m": crest, "mean_m": float(values.mean()),
-                     "sd_m": float(values.std(ddof=1)) if len(values) > 1 else None}
-            paired = [s for s in crest if s in ref_crest]
-            if variant != ref and len(paired) > 1:
-                diff = np.array([crest[s] - ref_crest[s] for s in paired])
-                ref_mean = np.mean([ref_crest[s] for s in paired])
-                entry["vs_ref"] = float(diff.mean() / ref_mean)
-                entry["vs_ref_se"] = float(diff.std(ddof=1) / np.sqrt(len(paired)) / ref_mean)
+                     "sd_m": float(values.std(ddof=1)) if len(values) > 1 else None, "vs": {}}
+            for ref in refs:
+                ref_crest = crests.get(ref, {})
+                paired = [s for s in crest if s in ref_crest]
+                if variant != ref and len(paired) > 1:
+                    diff = np.array([crest[s] - ref_crest[s] for s in paired])
+                    ref_mean = np.mean([ref_crest[s] for s in paired])
+                    entry["vs"][ref] = {"mean": float(diff.mean() / ref_mean),
+                                        "se": float(diff.std(ddof=1) / np.sqrt(len(paired)) / ref_mean)}
             out.append(entry)
     return out
 
 
-def seeds_table(summary, ref="fine"):
+def crests_pooled(rows, ref):
+    """Per variant, over every (scene, pile) that it and ``ref`` both ran: the mean of its
+    first crest's relative differences from ref's, with their standard error. Each pair counts
+    as a ratio because the scenes' crests differ in size (cobbles alone, about half the
+    others')."""
+    ref_crest = {(r["scene"], r["seed"]): r["first_crest_m"] for r in rows
+                 if r["preset"] == ref and r.get("first_crest_m")}
+    out = []
+    for variant in dict.fromkeys(r["preset"] for r in rows if r["preset"] != ref):
+        rel = np.array([r["first_crest_m"] / ref_crest[r["scene"], r["seed"]] - 1 for r in rows
+                        if r["preset"] == variant and r.get("first_crest_m") and (r["scene"], r["seed"]) in ref_crest])
+        if len(rel) > 1:
+            out.append({"preset": variant, "pairs": len(rel), "mean": float(rel.mean()),
+                        "se": float(rel.std(ddof=1) / np.sqrt(len(rel)))})
+    return out
+
+
+def markdown_row(cells):
+    return "| " + " | ".join(map(str, cells)) + " |"
+
+
+def against(entry):
+    return f"{100 * entry['mean']:+.1f} % +/- {100 * entry['se']:.1f} %"
+
+
+def seeds_table(summary, refs):
     seeds = list(dict.fromkeys(s for e in summary for s in e["crest_by_seed_m"]))
-    lines = [f"| scene | preset | first crest (mm), seeds {', '.join(map(str, seeds))} | mean (sd) | "
-             f"mean vs {ref}, standard error |", "|---|---|---|---|---|"]
+    header = ["scene", "preset", f"first crest (mm), seeds {', '.join(map(str, seeds))}", "mean (sd)"]
+    lines = [markdown_row(header + [f"mean vs {ref}, standard error" for ref in refs]),
+             markdown_row(["---"] * (len(header) + len(refs)))]
     for e in summary:
         crests = ", ".join(f"{1e3 * e['crest_by_seed_m'][s]:.1f}" if s in e["crest_by_seed_m"] else "-" for s in seeds)
         spread = f"{1e3 * e['mean_m']:.1f}" + (f" ({1e3 * e['sd_m']:.1f})" if e["sd_m"] is not None else "")
-        vs = f"{100 * e['vs_ref']:+.1f} % +/- {100 * e['vs_ref_se']:.1f} %" if "vs_ref" in e else ""
-        lines.append(f"| {e['scene']} | {e['preset']} | {crests} | {spread} | {vs} |")
+        vs = [against(e["vs"][ref]) if ref in e["vs"] else "" for ref in refs]
+        lines.append(markdown_row([e["scene"], e["preset"], crests, spread] + vs))
+    return "\n".join(lines)
+
+
+def pooled_table(pooled):
+    lines = [markdown_row(["preset", "reference", "pairs (scene, pile)", "mean first crest vs the reference, standard error"]),
+             markdown_row(["---"] * 4)]
+    lines += [markdown_row([e["preset"], ref, e["pairs"], against(e)]) for ref, entries in pooled.items() for e in entries]
     return "\n".join(lines)
 
 
@@ -356,11 +393,15 @@ def write_preset_outputs(target, rows, duration):
                  f"{1e3 * r['first_crest_m']:.1f}" if r.get("first_crest_m") else ""]
         cells += [f"{100 * r[k]:{'+' if k.startswith('crest') else ''}.1f} %" if k in r else ""
                   for k in ("crest_error", "error", "crest_vs_fine", "error_vs_fine")]
-        lines.append("| " + " | ".join(map(str, cells + [preset_verdict(r)])) + " |")
+        lines.append(markdown_row(cells + [preset_verdict(r)]))
+    refs = [v for v in REFERENCE_VARIANTS if any(r["preset"] == v for r in rows)]
     if len({r.get("seed", 0) for r in rows}) > 1:
-        summary = crests_over_seeds(rows)
+        summary = {"per_scene": crests_over_seeds(rows, refs),
+                   "pooled": {ref: crests_pooled(rows, ref) for ref in refs}}
         (target / "crests_over_seeds.json").write_text(json.dumps(summary, indent=2))
-        lines += ["", seeds_table(summary)]
+        lines += ["", seeds_table(summary["per_scene"], refs)]
+        if any(summary["pooled"].values()):
+            lines += ["", pooled_table(summary["pooled"])]
     (target / "presets.md").write_text("\n".join(lines) + "\n")
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     seed = rows[0].get("seed", 0)  # the plot shows one pile's runs

@@ -1,12 +1,14 @@
 """The trade-off benchmarks' scoring (tradeoff.py), on made-up gauge series: what the README's
 preset table reports must be the error it names."""
 
+import json
+
 import numpy as np
 import pytest
 
 from taichi_dem_mps.config import load_scene
 from taichi_dem_mps.packing import packing_key
-from taichi_dem_mps.tradeoff import (FINE, MIXED, calm_noise, crests_over_seeds, log_ticks, preset_rows,
+from taichi_dem_mps.tradeoff import (FINE, MIXED, calm_noise, crests_over_seeds, crests_pooled, log_ticks, preset_rows,
                                      preset_verdict, score_slides, seed_changes, variant_file,
                                      write_preset_outputs)
 
@@ -82,11 +84,47 @@ def test_presets_over_piles_are_judged_on_their_mean_crest(tmp_path, monkeypatch
     crest = 0.08  # gauge_row's pulse height at scale 1
     fast, fine = np.array([1.10, 0.90, 1.05]) * crest, np.array([1.00, 0.95, 1.00]) * crest
     assert np.isclose(summary["fast"]["mean_m"], fast.mean()) and np.isclose(summary["fast"]["sd_m"], fast.std(ddof=1))
-    assert np.isclose(summary["fast"]["vs_ref"], fast.mean() / fine.mean() - 1)
-    assert np.isclose(summary["fast"]["vs_ref_se"], (fast - fine).std(ddof=1) / np.sqrt(3) / fine.mean())
-    assert "vs_ref" not in summary["fine"]
+    assert np.isclose(summary["fast"]["vs"]["fine"]["mean"], fast.mean() / fine.mean() - 1)
+    assert np.isclose(summary["fast"]["vs"]["fine"]["se"], (fast - fine).std(ddof=1) / np.sqrt(3) / fine.mean())
+    assert summary["fine"]["vs"] == {}
     table = write_preset_outputs(tmp_path / "out", rows, 2.0)
     assert "| cobbles | fast | 88.0, 72.0, 84.0 | 81.3 (8.3) | +3.4 % +/- 4.5 % |" in table
+
+
+def test_presets_are_pooled_over_scenes_and_piles_against_each_reference_run(tmp_path, monkeypatch):
+    """With fine and mixed both run, every preset is set against each on the piles they share:
+    per scene on the mean crest, and over all (scene, pile) pairs on the mean of the relative
+    differences, with its standard error. A pile a reference did not run is left out of its pairs."""
+    crest_scale = {("sediment_fluid", "fast", 0): 1.10, ("sediment_fluid", "fast", 1): 0.90,
+                   ("cobbles", "fast", 0): 0.50, ("cobbles", "fast", 1): 0.45,
+                   ("sediment_fluid", "fine", 0): 1.00, ("sediment_fluid", "fine", 1): 1.00,
+                   ("cobbles", "fine", 0): 0.40, ("cobbles", "fine", 1): 0.50,
+                   ("sediment_fluid", "mixed", 0): 1.20, ("sediment_fluid", "mixed", 1): 1.00,
+                   ("cobbles", "mixed", 0): 0.50}
+
+    def made(folder, name, label, scene, changes, duration, reuse, threads):
+        variant, seed = name.split("-")[1], changes.get("packing", {}).get("seed", 0)
+        if (scene, variant, seed) not in crest_scale:
+            return {"label": label, "failed": "exit 3"}
+        return gauge_row(variant, crest_scale[scene, variant, seed], 10.0)
+
+    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variant", made)
+    rows = preset_rows(tmp_path, ["sediment_fluid", "cobbles"], ["fast", "fine", "mixed"], 2.0, reuse=True, seeds=(0, 1))
+    pooled = {ref: {e["preset"]: e for e in crests_pooled(rows, ref)} for ref in ("fine", "mixed")}
+    vs_fine = np.array([1.10 / 1.00, 0.90 / 1.00, 0.50 / 0.40, 0.45 / 0.50]) - 1
+    assert pooled["fine"]["fast"]["pairs"] == 4 and np.isclose(pooled["fine"]["fast"]["mean"], vs_fine.mean())
+    assert np.isclose(pooled["fine"]["fast"]["se"], vs_fine.std(ddof=1) / 2)
+    vs_mixed = np.array([1.10 / 1.20, 0.90 / 1.00, 0.50 / 0.50]) - 1  # mixed did not finish cobbles seed 1
+    assert pooled["mixed"]["fast"]["pairs"] == 3 and np.isclose(pooled["mixed"]["fast"]["mean"], vs_mixed.mean())
+    assert np.isclose(pooled["mixed"]["fine"]["mean"], np.mean([1.00 / 1.20, 1.00 / 1.00, 0.40 / 0.50]) - 1)
+    per_scene = {(e["scene"], e["preset"]): e for e in crests_over_seeds(rows, ("fine", "mixed"))}
+    assert np.isclose(per_scene["sediment_fluid", "fast"]["vs"]["mixed"]["mean"], 2.00 / 2.20 - 1)
+    assert "mixed" not in per_scene["cobbles", "fast"]["vs"]  # one pair is no standard error
+    table = write_preset_outputs(tmp_path / "out", rows, 2.0)
+    assert "| sediment_fluid | fast | 88.0, 72.0 | 80.0 (11.3) | +0.0 % +/- 10.0 % | -9.1 % +/- 0.0 % |" in table
+    assert f"| fast | mixed | 3 | {100 * vs_mixed.mean():+.1f} % +/- {100 * vs_mixed.std(ddof=1) / np.sqrt(3):.1f} % |" in table
+    saved = json.loads((tmp_path / "out" / "crests_over_seeds.json").read_text())
+    assert saved["pooled"]["fine"][0] == pooled["fine"]["fast"]
 
 
 def test_calm_noise_is_the_rms_before_any_wave():
