@@ -67,10 +67,10 @@ class SolverConfig:
     # Source of the pressure Poisson equation (pressure.py): "density", the number-density
     # deviation alone (SPEC 5.4, the paper's), or "mixed" (Tanaka & Masunaga 2010): the velocity
     # divergence of u* plus the deviation weighed by ``relaxation``. The density source feeds on
-    # the step: still water from its lattice at dt = 5e-5 s (constraint gradient, re_n 3.1,
-    # relaxation 0.1) stirs to 0.42 m/s RMS in 0.5 s where at 1 ms it stays at 0.012; mixed, at
-    # relaxation 0.01, it stays at 0.016 (from the settled water: 0.0064 m/s after 0.3 s,
-    # tests/test_still_water.py).
+    # l0/dt (solver.DENSITY_SOURCE_LARGEST_L0_OVER_DT): still water from its lattice at
+    # l0 = 0.01 m and dt = 5e-5 s (constraint gradient, re_n 3.1, relaxation 0.1) stirs to
+    # 0.42 m/s RMS in 0.5 s where at 1 ms it stays at 0.012; mixed, at relaxation 0.01, it stays
+    # at 0.016 (from the settled water: 0.0064 m/s after 0.3 s, tests/test_still_water.py).
     pressure_source: str = "density"
 
 

@@ -34,23 +34,33 @@ class BlowUp(SimulationFailure):
     """A particle went non-finite, faster than solver.max_speed, or out of the tank."""
 
 
-# The shortest step the density source holds still water at, at l0 = 0.01 m with the balanced
-# operators. RMS speed from the lattice 0.5 s on: 0.012 m/s at dt = 1 ms, 0.016 at 0.25 ms,
-# 0.028 at 0.1 ms, 0.42 at 0.05 ms (from the settled water 0.35 m/s within 10 ms there, where
-# the mixed source reads 0.013 and decays: tests/test_still_water.py). A choice between the last
-# two measured steps; the limit is not known at other spacings.
-DENSITY_SOURCE_SHORTEST_STEP = 1e-4  # s
+# The density source corrects a particle by a share of l0 a step whatever the step is, so the
+# velocity of that correction, and the stirring of water that should rest, grows as l0/dt. Still
+# water from its lattice, balanced operators, one thread, RMS speed at 0.25 s / 0.5 s:
+#   l0 = 0.02 m:  0.032 / 0.030 m/s at dt = 0.2 ms (l0/dt 100 m/s), 0.27 / 0.42 at 0.1 ms (200);
+#   l0 = 0.01 m:  0.026 / 0.028 at 0.1 ms (100), 0.38 / 0.42 at 0.05 ms (200), 0.017 / 0.012 at 1 ms;
+#   l0 = 0.005 m: 0.020 at 0.05 ms (100), 0.42 at 0.025 ms (200), both to 0.25 s only.
+# (From the settled water at l0 = 0.01 m and 0.05 ms: 0.35 m/s within 10 ms, where the mixed
+# source reads 0.013 and decays: tests/test_still_water.py.) One l0/dt, one outcome, at three
+# spacings; the limit is a choice between the two ratios measured.
+DENSITY_SOURCE_LARGEST_L0_OVER_DT = 100.0  # m/s
+
+
+def shortest_density_step(l0):
+    """The shortest step (s) the density source holds still water at, at spacing l0 (m)."""
+    return l0 / DENSITY_SOURCE_LARGEST_L0_OVER_DT
 
 
 def short_step_warning(solver):
     """What to tell the user about a step too short for the density source (None if it is not):
-    its correction velocity grows as 1/dt, and such a run stirs water that should be at rest."""
-    if solver.pressure_source != "density" or solver.dt >= DENSITY_SOURCE_SHORTEST_STEP:
+    its correction velocity grows as l0/dt, and such a run stirs water that should be at rest."""
+    shortest = shortest_density_step(solver.l0)
+    if solver.pressure_source != "density" or solver.dt >= shortest * (1 - 1e-9):
         return None
-    return (f"warning: solver.dt = {solver.dt:.3g} s is below {DENSITY_SOURCE_SHORTEST_STEP:g} s, the "
-            f"shortest step the density source of the pressure equation was measured to hold "
-            f"still water at (l0 = 0.01 m); expect the water to stir. Set solver.pressure_source "
-            f"= \"mixed\" (with solver.relaxation about 0.01) for steps this short.")
+    return (f"warning: solver.dt = {solver.dt:.3g} s is below {shortest:.3g} s, the shortest step the "
+            f"density source of the pressure equation holds still water at with l0 = {solver.l0:g} m "
+            f"(l0/dt up to {DENSITY_SOURCE_LARGEST_L0_OVER_DT:g} m/s); expect the water to stir. Set "
+            f"solver.pressure_source = \"mixed\" (with solver.relaxation about 0.01) for steps this short.")
 
 
 class StageProfile:

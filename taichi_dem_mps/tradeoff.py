@@ -242,8 +242,9 @@ PRESET_TARGETS = {"paper": (900.0, None), "balanced": (90.0, 0.05), "fast": (30.
 # converged one: the relaxation acts per step, and the crest still moves with dt (README).
 FINE = {"preset": "balanced", "solver": {"dt": 2.5e-4}}
 # A third, on request only (--presets ... mixed): the balanced operators on SHORT_STEP_SOLVER,
-# from the balanced pile. Over nine landslide piles fine read -7.1 % +/- 3.1 % from its first
-# crest (README, Presets).
+# from the balanced pile. Over twelve landslide piles (four scenes, three piles) balanced read
+# +2.0 % +/- 3.2 % from its first crest, fast +3.0 % +/- 4.1 %, fine -4.0 % +/- 5.6 % (README,
+# Presets).
 MIXED = {"preset": "balanced", "solver": SHORT_STEP_SOLVER}
 REFERENCE_VARIANTS = {"fine": FINE, "mixed": MIXED}
 BENCH_VARIANTS = tuple(PRESETS) + ("fine",)  # what bench presets runs by default

@@ -124,14 +124,15 @@ def test_a_pair_closing_head_on_gets_a_step_that_closes_half_its_distance():
     assert abs(sim.step() - 0.5 / rate) < 1e-12 and sim.reduced_steps == 1
 
 
-@pytest.mark.parametrize("dt, source, warned", [(5e-5, "density", True), (1e-4, "density", False),
-                                                 (5e-5, "mixed", False)])
-def test_a_step_too_short_for_the_density_source_is_warned_of(dt, source, warned):
-    """Below solver.DENSITY_SOURCE_SHORTEST_STEP the density source stirs still water
+@pytest.mark.parametrize("l0, dt, source, warned", [(0.01, 5e-5, "density", True), (0.01, 1e-4, "density", False),
+                                                     (0.01, 5e-5, "mixed", False), (0.02, 1e-4, "density", True),
+                                                     (0.005, 5e-5, "density", False)])
+def test_a_step_too_short_for_the_density_source_is_warned_of(l0, dt, source, warned):
+    """Below solver.shortest_density_step(l0) the density source stirs still water
     (tests/test_still_water.py): the run says so, names the knob that holds it, and records it
     in summary.json. The run goes on: the paper preset's step is 5e-5 s."""
     scene = load_scene("still_water")
-    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, dt=dt, pressure_source=source))
+    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, l0=l0, dt=dt, pressure_source=source))
     warnings = Simulation(scene).warnings
     assert bool(warnings) == warned
     if warned:

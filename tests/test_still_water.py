@@ -138,10 +138,28 @@ def short_step_run(settled_layout, duration, **solver):
 
 def test_the_density_source_stirs_the_water_at_a_short_step(settled_layout):
     """What solver.short_step_warning tells a user: the density deviation's correction grows as
-    1/dt, and at 5e-5 s the water is stirred at once. Measured 0.35 m/s RMS at 10 ms and
+    l0/dt, and at 5e-5 s (l0/dt 200 m/s) the water is stirred at once. Measured 0.35 m/s RMS at 10 ms and
     0.29-0.44 m/s to 0.3 s, the bottom pressure swinging -100 to +23 %."""
     run = short_step_run(settled_layout, 0.05)
     assert run.rows[:, 3].min() > 10 * AT_REST, f"RMS speed from {run.rows[:, 3].min():.4f} m/s"
+
+
+@pytest.mark.parametrize("dt, stirred", [(2e-4, False), (1e-4, True)])
+def test_the_density_sources_shortest_step_scales_with_l0(dt, stirred):
+    """At l0 = 0.02 m the density source holds the water at 0.2 ms, the l0/dt of 0.1 ms at
+    l0 = 0.01 m, and stirs it at 0.1 ms, which holds it at 0.01 m: solver.short_step_warning's
+    limit is on l0/dt. From the lattice over 0.5 s (one thread), RMS speed at 0.25 / 0.5 s
+    measured 0.032 / 0.030 m/s at 0.2 ms and 0.27 / 0.42 m/s at 0.1 ms."""
+    scene = load_scene("still_water")
+    scene = dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.0),
+                                solver=dataclasses.replace(scene.solver, l0=0.02, dt=dt))
+    assert bool(Simulation(scene).warnings) == stirred
+    run = run_for(scene, duration=0.5)
+    speed = run.rows[run.rows[:, 0] > 0.4, 3]
+    if stirred:
+        assert speed.min() > 10 * AT_REST, f"RMS speed from {speed.min():.4f} m/s"
+    else:
+        assert speed.max() < 10 * AT_REST and run.escaped == 0, f"RMS speed up to {speed.max():.4f} m/s"
 
 
 def test_the_mixed_source_holds_the_water_at_a_short_step(settled_layout):
