@@ -236,6 +236,7 @@ def bench_tradeoff(args):
 # The issue's targets per preset for a 5 s landslide on this machine: wall time (s), and the
 # first crest's distance from the paper preset's (None: the paper preset is the reference).
 PRESET_TARGETS = {"paper": (900.0, None), "balanced": (90.0, 0.05), "fast": (30.0, 0.10)}
+TARGET_DURATION = 5.0  # s: the wall-time targets are for this; a shorter bench leaves them unjudged
 # A second reference, for the bench only: the balanced operators at a quarter of its step. The
 # paper preset's Koshizuka gradient heats the tank's water (still_water.toml), so its gauge
 # carries that noise; this one has the other presets' operators. It is a finer run, not a
@@ -365,13 +366,15 @@ def pooled_table(pooled):
     return "\n".join(lines)
 
 
-def preset_verdict(row):
+def preset_verdict(row, duration=TARGET_DURATION):
     if "failed" in row:
         return row["failed"]
     if row["preset"] not in PRESET_TARGETS:
         return "reference"
     wall_target, crest_target = PRESET_TARGETS[row["preset"]]
-    verdict = [f"wall {'<=' if row['wall_time_s'] <= wall_target else '>'} {wall_target:g} s"]
+    verdict = []
+    if duration == TARGET_DURATION:
+        verdict.append(f"wall {'<=' if row['wall_time_s'] <= wall_target else '>'} {wall_target:g} s")
     if crest_target is not None and "crest_error" in row:
         ok = abs(row["crest_error"]) <= crest_target
         verdict.append(f"crest {'within' if ok else 'outside'} {100 * crest_target:g} %")
@@ -394,7 +397,7 @@ def write_preset_outputs(target, rows, duration):
                  f"{1e3 * r['first_crest_m']:.1f}" if r.get("first_crest_m") else ""]
         cells += [f"{100 * r[k]:{'+' if k.startswith('crest') else ''}.1f} %" if k in r else ""
                   for k in ("crest_error", "error", "crest_vs_fine", "error_vs_fine")]
-        lines.append(markdown_row(cells + [preset_verdict(r)]))
+        lines.append(markdown_row(cells + [preset_verdict(r, duration)]))
     refs = [v for v in REFERENCE_VARIANTS if any(r["preset"] == v for r in rows)]
     if len({r.get("seed", 0) for r in rows}) > 1:
         summary = {"per_scene": crests_over_seeds(rows, refs),

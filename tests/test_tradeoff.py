@@ -37,6 +37,7 @@ def test_verdicts_name_the_issue_targets():
     assert preset_verdict(paper) == "wall > 900 s"
     assert preset_verdict(balanced) == "wall <= 90 s, crest within 5 %"
     assert preset_verdict(fast) == "wall <= 30 s, crest outside 10 %"
+    assert preset_verdict(fast, duration=2.0) == "crest outside 10 %"  # the wall targets are for 5 s
     assert preset_verdict({"preset": "fast", "failed": "exit 3"}) == "exit 3"
 
 
