@@ -35,15 +35,17 @@ class BlowUp(SimulationFailure):
 
 
 # The density source corrects a particle by a share of l0 a step whatever the step is, so the
-# velocity of that correction, and the stirring of water that should rest, grows as l0/dt. Still
-# water from its lattice, balanced operators, one thread, RMS speed at 0.25 s / 0.5 s:
-#   l0 = 0.02 m:  0.032 / 0.030 m/s at dt = 0.2 ms (l0/dt 100 m/s), 0.27 / 0.42 at 0.1 ms (200);
-#   l0 = 0.01 m:  0.026 / 0.028 at 0.1 ms (100), 0.38 / 0.42 at 0.05 ms (200), 0.017 / 0.012 at 1 ms;
-#   l0 = 0.005 m: 0.020 at 0.05 ms (100), 0.42 at 0.025 ms (200), both to 0.25 s only.
-# (From the settled water at l0 = 0.01 m and 0.05 ms: 0.35 m/s within 10 ms, where the mixed
-# source reads 0.013 and decays: tests/test_still_water.py.) One l0/dt, one outcome, at three
-# spacings; the limit is a choice between the two ratios measured.
-DENSITY_SOURCE_LARGEST_L0_OVER_DT = 100.0  # m/s
+# velocity of that correction, and the stirring of water that should rest, grows as l0/dt.
+# Still water settled as shipped (3 s at dt = 1 ms), then 0.3 s on the density source at dt,
+# balanced operators, one thread; RMS speed over the last 0.1 s (tests/test_still_water.py):
+#   l0/dt:        10 m/s   40 m/s        50 m/s         100 m/s      200 m/s
+#   l0 = 0.02 m                          0.008-0.012    0.22-0.24
+#   l0 = 0.01 m   0.0036   0.018-0.021   0.026-0.033    0.21-0.22    0.29-0.44
+# From the lattice the water hides it at 100 m/s (0.028-0.030 m/s at 0.5 s, l0 = 0.005-0.02 m)
+# and is stirred at 200 m/s (0.42 m/s) at all three spacings. One l0/dt, one outcome; the limit
+# is the largest ratio measured to hold (the mixed source there: 0.013 m/s decaying to 0.0064
+# at 200 m/s).
+DENSITY_SOURCE_LARGEST_L0_OVER_DT = 50.0  # m/s
 
 
 def shortest_density_step(l0):

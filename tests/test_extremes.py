@@ -124,9 +124,9 @@ def test_a_pair_closing_head_on_gets_a_step_that_closes_half_its_distance():
     assert abs(sim.step() - 0.5 / rate) < 1e-12 and sim.reduced_steps == 1
 
 
-@pytest.mark.parametrize("l0, dt, source, warned", [(0.01, 5e-5, "density", True), (0.01, 1e-4, "density", False),
-                                                     (0.01, 5e-5, "mixed", False), (0.02, 1e-4, "density", True),
-                                                     (0.005, 5e-5, "density", False)])
+@pytest.mark.parametrize("l0, dt, source, warned", [(0.01, 5e-5, "density", True), (0.01, 1e-4, "density", True),
+                                                     (0.01, 2e-4, "density", False), (0.01, 5e-5, "mixed", False),
+                                                     (0.02, 2e-4, "density", True), (0.005, 1e-4, "density", False)])
 def test_a_step_too_short_for_the_density_source_is_warned_of(l0, dt, source, warned):
     """Below solver.shortest_density_step(l0) the density source stirs still water
     (tests/test_still_water.py): the run says so, names the knob that holds it, and records it

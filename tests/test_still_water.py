@@ -144,18 +144,25 @@ def test_the_density_source_stirs_the_water_at_a_short_step(settled_layout):
     assert run.rows[:, 3].min() > 10 * AT_REST, f"RMS speed from {run.rows[:, 3].min():.4f} m/s"
 
 
-@pytest.mark.parametrize("dt, stirred", [(2e-4, False), (1e-4, True)])
-def test_the_density_sources_shortest_step_scales_with_l0(dt, stirred):
-    """At l0 = 0.02 m the density source holds the water at 0.2 ms, the l0/dt of 0.1 ms at
-    l0 = 0.01 m, and stirs it at 0.1 ms, which holds it at 0.01 m: solver.short_step_warning's
-    limit is on l0/dt. From the lattice over 0.5 s (one thread), RMS speed at 0.25 / 0.5 s
-    measured 0.032 / 0.030 m/s at 0.2 ms and 0.27 / 0.42 m/s at 0.1 ms."""
+@pytest.fixture(scope="module")
+def coarse_settled(tmp_path_factory):
+    """The shipped still water at l0 = 0.02 m, settled as shipped (3 s at dt = 1 ms)."""
     scene = load_scene("still_water")
-    scene = dataclasses.replace(scene, packing=dataclasses.replace(scene.packing, fluid_time=0.0),
-                                solver=dataclasses.replace(scene.solver, l0=0.02, dt=dt))
+    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, l0=0.02))
+    return scene, packed_layout(scene, tmp_path_factory.mktemp("coarse"), threads=1).layout
+
+
+@pytest.mark.parametrize("dt, stirred", [(4e-4, False), (2e-4, True)])
+def test_the_density_sources_shortest_step_scales_with_l0(coarse_settled, dt, stirred):
+    """At l0 = 0.02 m the density source holds the settled water at 0.4 ms (l0/dt 50 m/s, as
+    0.2 ms at l0 = 0.01 m) and stirs it at 0.2 ms (100 m/s, as 0.1 ms at 0.01 m), and the
+    warning says so: solver.short_step_warning's limit is on l0/dt. Measured over the last
+    0.1 s of 0.3 s (one thread): RMS speed 0.008-0.012 m/s at 0.4 ms, 0.22-0.24 m/s at 0.2 ms."""
+    scene, layout = coarse_settled
+    scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, dt=dt))
     assert bool(Simulation(scene).warnings) == stirred
-    run = run_for(scene, duration=0.5)
-    speed = run.rows[run.rows[:, 0] > 0.4, 3]
+    run = run_for(scene, layout, duration=0.3)
+    speed = run.rows[run.rows[:, 0] > 0.2, 3]
     if stirred:
         assert speed.min() > 10 * AT_REST, f"RMS speed from {speed.min():.4f} m/s"
     else:
