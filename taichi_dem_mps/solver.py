@@ -41,6 +41,10 @@ class BlowUp(SimulationFailure):
 #   l0/dt:        10 m/s   40 m/s        50 m/s         100 m/s      200 m/s
 #   l0 = 0.02 m                          0.008-0.012    0.22-0.24
 #   l0 = 0.01 m   0.0036   0.018-0.021   0.026-0.033    0.21-0.22    0.29-0.44
+#   l0 = 0.005 m                         0.026-0.032 *  0.20-0.26 (0.1 s only)
+# (* settled at 0.5 ms: a step k times shorter than the one the water settled at jolts it, by
+# 0.037, 0.078 and 0.15 m/s at 10 ms for k = 2.5, 5 and 10 at 50 m/s (0.071 at k = 5 for
+# l0 = 0.005 m), and the jolt decays; settled at 1 ms, l0 = 0.005 m reads 0.047-0.058 there.)
 # From the lattice the water hides it at 100 m/s (0.028-0.030 m/s at 0.5 s, l0 = 0.005-0.02 m)
 # and is stirred at 200 m/s (0.42 m/s) at all three spacings. One l0/dt, one outcome; the limit
 # is the largest ratio measured to hold (the mixed source there: 0.013 m/s decaying to 0.0064
