@@ -136,7 +136,7 @@ def main(argv=None):
     trade.add_argument("--full", action="store_true", help="also l0 = 0.005 and the paper preset (long)")
     trade.add_argument("--out", type=Path, default=REPO_RENDERS / "tradeoff")
     trade.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
-    presets = sub.add_parser("presets", help="each preset on the four landslides: wall time and crest against paper")
+    presets = sub.add_parser("presets", help="each preset on the four landslides: wall time, and crest against paper, fine and mixed")
     presets.add_argument("--scenes", nargs="+", default=list(LANDSLIDES), choices=LANDSLIDES)
     presets.add_argument("--presets", nargs="+", default=list(BENCH_VARIANTS), choices=BENCH_CHOICES,
                          help="presets, 'fine' (the balanced operators at dt = 0.25 ms, a reference) and, "

@@ -61,6 +61,7 @@ def short_step_warning(solver):
     """What to tell the user about a step too short for the density source (None if it is not):
     its correction velocity grows as l0/dt, and such a run stirs water that should be at rest."""
     shortest = shortest_density_step(solver.l0)
+    # a step set at the limit itself (2e-4 s at l0 = 0.01 m) holds, however l0/50 rounds
     if solver.pressure_source != "density" or solver.dt >= shortest * (1 - 1e-9):
         return None
     return (f"warning: solver.dt = {solver.dt:.3g} s is below {shortest:.3g} s, the shortest step the "

@@ -159,12 +159,13 @@ def write_outputs(target, dam, slides):
     target.mkdir(parents=True, exist_ok=True)
     write_csv(target / "tradeoff.csv", dam + slides,
               ("label", "scene", "particles", "steps", "wall_time_s", "error", "error_kind", "crest_error", "failed"))
-    lines = ["| variant | particles | steps | wall time (s) | error | first-crest error |", "|---|---|---|---|---|---|"]
+    header = ["variant", "particles", "steps", "wall time (s)", "error", "first-crest error"]
+    lines = [markdown_row(header), markdown_row(["---"] * len(header))]
     for r in dam + slides:
         err = f"{100 * r['error']:.1f} % ({r['error_kind']})" if "error" in r else r.get("failed", "")
         crest = f"{100 * r['crest_error']:+.1f} %" if "crest_error" in r else ""
-        lines.append(f"| {r['label']} | {r.get('particles', '')} | {r.get('steps', '')} | "
-                     f"{r.get('wall_time_s', float('nan')):.1f} | {err} | {crest} |")
+        lines.append(markdown_row([r["label"], r.get("particles", ""), r.get("steps", ""),
+                                   f"{r.get('wall_time_s', float('nan')):.1f}", err, crest]))
     (target / "tradeoff.md").write_text("\n".join(lines) + "\n")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, rows, title in ((axes[0], dam, "dam break (1 thread)"), (axes[1], slides, "landslide, 2 s (1 thread)")):
@@ -387,9 +388,10 @@ def write_preset_outputs(target, rows, duration):
     write_csv(target / "presets.csv", rows, ("label", "scene", "preset", "seed", "threads", "steps", "wall_time_s", "cpu_time_s",
                                              "calm_noise_m", "first_crest_m", "crest_error", "error",
                                              "crest_vs_fine", "error_vs_fine", "failed"))
-    lines = [f"| scene | seed | preset | steps | wall (CPU) time (s) | eta RMS before the wave (mm) | first crest (mm) | "
-             f"crest vs paper | gauge RMS 0-{duration:g} s vs paper | crest vs fine | gauge RMS vs fine | targets |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    header = ["scene", "seed", "preset", "steps", "wall (CPU) time (s)", "eta RMS before the wave (mm)",
+              "first crest (mm)", "crest vs paper", f"gauge RMS 0-{duration:g} s vs paper", "crest vs fine",
+              "gauge RMS vs fine", "targets"]
+    lines = [markdown_row(header), markdown_row(["---"] * len(header))]
     for r in rows:
         cells = [r["scene"], r.get("seed", 0), r["preset"], r.get("steps", ""),
                  f"{r['wall_time_s']:.1f} ({r['cpu_time_s']:.1f})" if "wall_time_s" in r else "",

@@ -24,7 +24,7 @@ from taichi_dem_mps.config import load_scene
 from taichi_dem_mps.diagnostics import recorders_for
 from taichi_dem_mps.packing import packed_layout
 from taichi_dem_mps.particles import WATER
-from taichi_dem_mps.solver import Simulation
+from taichi_dem_mps.solver import Simulation, short_step_warning
 
 RHO_G_H = 1000.0 * 9.81 * 0.3
 AT_REST = 0.01  # m/s RMS: the bound of the 60 s still-water test (tests/test_extremes.py)
@@ -160,7 +160,7 @@ def test_the_density_sources_shortest_step_scales_with_l0(coarse_settled, dt, st
     0.1 s of 0.3 s (one thread): RMS speed 0.008-0.012 m/s at 0.4 ms, 0.22-0.24 m/s at 0.2 ms."""
     scene, layout = coarse_settled
     scene = dataclasses.replace(scene, solver=dataclasses.replace(scene.solver, dt=dt))
-    assert bool(Simulation(scene).warnings) == stirred
+    assert bool(short_step_warning(scene.solver)) == stirred
     run = run_for(scene, layout, duration=0.3)
     speed = run.rows[run.rows[:, 0] > 0.2, 3]
     if stirred:
