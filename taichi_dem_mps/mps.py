@@ -286,8 +286,9 @@ class MPSStages:
 
     @ti.kernel
     def correct_by_pressure_gradient(self, dt: ti.template()):
-        """u' = -(dt/rho_i) <grad p>_i; u += u', r += dt u' (SPEC 5.5). Two forms of the gradient
-        (solver.pressure_gradient):
+        """u' = -(dt/rho_i) <grad p>_i; u += u', r += dt u' (SPEC 5.5), with u' left in
+        particles.pressure_dv for the rigid projection's torque arm (rigid.py). Two forms of the
+        gradient (solver.pressure_gradient):
 
         - "minimum" (Koshizuka & Oka 1996): (d/n0) sum_j (p_j - p^_i) r_ij w_ij / r^2, p^_i the
           minimum over i and its neighbours; dummy particles carry no pressure and are left out.
@@ -350,14 +351,14 @@ class MPSStages:
                 else:
                     grad = coef * (weighted_p - p_min * weighted)
                 ti.atomic_max(self.close_rate[None], rate)
-            self.pt.dv[i] = -dt[None] / self.pt.rho[i] * grad
+            self.pt.pressure_dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0
         self.non_finite[None] = 0
         self.escaped[None] = 0
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
-                self.pt.v[i] += self.pt.dv[i]
-                self.pt.x[i] += dt[None] * self.pt.dv[i]
+                self.pt.v[i] += self.pt.pressure_dv[i]
+                self.pt.x[i] += dt[None] * self.pt.pressure_dv[i]
                 speed = self.pt.v[i].norm()
                 ti.atomic_max(self.u_max[None], speed)
                 if not (speed < 1e30 and ti.abs(self.pt.x[i][0]) < 1e30 and ti.abs(self.pt.x[i][1]) < 1e30):

@@ -4,8 +4,12 @@
   free-surface flag ``surface``;
 - material (fixed at build): ``kind``, density ``rho`` (kg/m^3), dynamic viscosity ``mu`` (Pa s),
   ``body`` (rigid-body id, -1 if none);
-- scratch for the stages (``dv``: a velocity increment each stage writes before it is applied, so
-  every particle reads its neighbours' old state).
+- hand-over between stages: ``pressure_dv``, the velocity change of this step's pressure
+  correction (mps.py), which moved each particle by dt times it; the rigid projection (rigid.py)
+  takes the members' spin about where they stood before that move;
+- scratch within one kernel (``dv``: a per-particle value a kernel's first loop writes and a
+  later loop of the same kernel reads, so every particle reads its neighbours' old state). No
+  stage reads what another left in it.
 """
 
 import numpy as np
@@ -64,6 +68,8 @@ class Particles:
         self.mu = ti.field(real)
         ti.root.dense(ti.i, n).place(self.kind, self.rho, self.mu)
         self.body = ti.field(ti.i32, n)
+        # hand-over: pressure correction -> rigid projection
+        self.pressure_dv = ti.Vector.field(DIM, real, n)
         # scratch
         self.dv = ti.Vector.field(DIM, real, n)
 

@@ -25,9 +25,10 @@ Choices made here (SPEC 5.6 leaves them open):
   formation by dt times their non-rigid velocity, and the rotational part can then rise at most by
   the factor ``sum m|q|^2 / sum m|q0|^2`` (a skater pulling in her arms; tested).
 - Torque arm of the pressure: the pressure correction (mps.py) finds each member's velocity change
-  ``dv`` where the members stand after the explicit stage, then moves them on by ``dt dv``. The
-  spin is summed about those positions (``project(pressure_dt)``), so that a push through the
-  centre there turns nothing. About the members' final positions the arm lags the body's rotation
+  ``pressure_dv`` where the members stand after the explicit stage, then moves them on by
+  ``dt pressure_dv``. The spin is summed about those positions (``project(pressure_dt)``, reading
+  ``particles.pressure_dv``, which only the pressure correction writes), so that a push through
+  the centre there turns nothing. About the members' final positions the arm lags the body's rotation
   by ``omega dt``, and a steady push through the centre becomes a torque along the spin, growing
   with it: sediment pressing a cobble onto the landslide's bed spun it up, doubling every ~0.4 s,
   to 3000 rad/s by t = 2.3 s (fast preset, seed 1; the step stopped at max_speed).
@@ -285,9 +286,9 @@ class RigidBodies:
         """Passively moving solid: rigid motion with the members' momentum, members placed rigidly.
 
         ``pressure_dt``: the step over which the pressure correction (mps.py) last moved the
-        members, by ``pressure_dt`` times its velocity change ``particles.dv``. The spin then takes
-        that change's torque about where the members stood when it was computed (see the module
-        doc); 0: about where they stand now."""
+        members, by ``pressure_dt`` times its velocity change ``particles.pressure_dv``. The spin
+        then takes that change's torque about where the members stood when it was computed (see
+        the module doc); 0: about where they stand now."""
         self.project_members(pressure_dt)
 
     @ti.kernel
@@ -304,7 +305,7 @@ class RigidBodies:
                 mi = self.member_mass(i)
                 xs += mi * self.particles.x[i]
                 ps += mi * self.particles.v[i]
-                dvs += mi * self.particles.dv[i]
+                dvs += mi * self.particles.pressure_dv[i]
             rg = xs / mass
             t = ps / mass
             shift = pressure_dt * dvs / mass  # of the centre, by the pressure correction's move
@@ -317,7 +318,7 @@ class RigidBodies:
                 i = self.members[m]
                 mi = self.member_mass(i)
                 q = self.particles.x[i] - rg
-                arm = q - pressure_dt * self.particles.dv[i] + shift
+                arm = q - pressure_dt * self.particles.pressure_dv[i] + shift
                 # relative to T: the same sum in exact arithmetic, less cancellation in floats
                 spin += mi * cross2(arm, self.particles.v[i] - t)
                 p = rotate(self.q0[i], c, s)

@@ -185,7 +185,7 @@ def test_a_push_through_the_centre_does_not_turn_a_spinning_body(precision):
     dv = np.where(members[:, None], rng.uniform(0.5, 2.0, (len(x), 1)) * towards, 0.0)
     particles.x.from_numpy((flown + dt * dv).astype(np_real))
     particles.v.from_numpy((v + dv).astype(np_real))
-    particles.dv.from_numpy(dv.astype(np_real))
+    particles.pressure_dv.from_numpy(dv.astype(np_real))
     lagging = dt * np.bincount(body[members], weights=M * (v[:, 0] * dv[:, 1] - v[:, 1] * dv[:, 0])[members])
     assert np.all(np.abs(lagging / bodies.inertia.to_numpy()) > 0.05)  # rad/s: what is at stake
     bodies.project(dt)
