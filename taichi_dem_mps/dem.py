@@ -52,7 +52,7 @@ import numpy as np
 import taichi as ti
 
 from .failures import SimulationFailure
-from .particles import BODY, SEDIMENT, WALL
+from .particles import BODY, SEDIMENT, WALL, is_solid_phase
 from .rigid import cross2, spin_velocity, wrap_angle
 from .segments import WallSegments
 
@@ -502,7 +502,7 @@ class DEMContacts:
                 self.old_bonded[k, s] = self.bonded[k, s]
             count = 0
             kind = self.particles.kind[i]
-            if kind == BODY or kind == SEDIMENT:
+            if is_solid_phase(kind):  # not a pool particle (REMOVED) in a member slot
                 xi = self.particles.x[i]
                 for c in range(self.neighbours.nbr_count[i]):
                     j = self.neighbours.nbr[i, c]
@@ -528,7 +528,7 @@ class DEMContacts:
                 reach = self.candidate_radius - 0.5 * self.l0
                 for g in range(self.walls.n):
                     d, _, _ = self.walls.gap(self.particles.x[i], g)
-                    near = 1 if (kind == BODY or kind == SEDIMENT) and d < reach and d > -0.5 * self.l0 else 0
+                    near = 1 if is_solid_phase(kind) and d < reach and d > -0.5 * self.l0 else 0
                     if not near:
                         self.seg_spring[k, g] = 0.0
                     self.seg_near[k, g] = near

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from .config import ConfigError, GaugeOutput
-from .particles import BODY, SEDIMENT, WALL, WATER
+from .particles import WALL, WATER, fluid_mask, moving_mask, solid_phase_mask
 
 
 class SurgeFront:
@@ -36,7 +36,7 @@ class BottomPressure:
     def __init__(self, sim, cfg):
         lay = sim.layout
         l0 = sim.scene.solver.l0
-        fluid = np.isin(lay.kind, (WATER, SEDIMENT))
+        fluid = fluid_mask(lay.kind)
         # the top wall row under the fluid: found from the walls, not as "one l0 below the
         # lowest fluid particle", which a start whose water has been pressed into the floor
         # (settled at too short a step for its pressure source) misses
@@ -65,7 +65,7 @@ class Energy:
     header = ("t", "kinetic_energy")
 
     def __init__(self, sim):
-        self.moving = np.isin(sim.layout.kind, (WATER, SEDIMENT, BODY))
+        self.moving = moving_mask(sim.layout.kind)
         self.area = sim.scene.solver.l0 ** 2
 
     def sample(self, t, snap):
@@ -132,7 +132,7 @@ class WaveGauges:
         return cls(sim, GaugeOutput(x=(float(x),), level=cfg.level, width=cfg.width))
 
     def sample(self, t, snap):
-        x = snap["x"][np.isin(snap["kind"], (WATER, SEDIMENT, BODY)), 0]
+        x = snap["x"][moving_mask(snap["kind"]), 0]
         eta = []
         for xg, bed in zip(self.x, self.bed):
             tent = np.clip(1.0 - np.abs(x - xg) / self.half, 0.0, None) / self.half
@@ -173,7 +173,7 @@ class Slide:
         a = math.radians(cfg.slope)
         self.down = np.array([math.cos(a), -math.sin(a)])
         self.normal = np.array([math.sin(a), math.cos(a)])
-        self.solid = np.isin(lay.kind, (SEDIMENT, BODY))
+        self.solid = solid_phase_mask(lay.kind)
         rho = np.array([m.density for m in lay.materials])[lay.material[self.solid]]
         self.mass = float(rho.sum() * self.l0 ** 2)
         self.volume = float(self.solid.sum() * self.l0 ** 2)

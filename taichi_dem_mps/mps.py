@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import taichi as ti
 
-from .particles import BODY, DIM, DUMMY, REMOVED, WALL, is_fixed_solid, is_fluid, is_moving
+from .particles import BODY, DIM, DUMMY, WALL, is_fixed, is_fluid, is_moving, takes_pressure
 
 
 def lattice_neighbours(re, l0):
@@ -181,7 +181,7 @@ class MPSStages:
             d = self.pt.x[j] - xi
             r2 = d.dot(d)
             kind_j = self.pt.kind[j]
-            fixed = is_fixed_solid(kind_j)
+            fixed = is_fixed(kind_j)
             partner = is_moving(kind_j) or fixed
             if kind_i == BODY:
                 partner = is_fluid(kind_j)  # bodies and walls: DEM contacts
@@ -231,8 +231,7 @@ class MPSStages:
         """n*_i and the free-surface flag n*_i < beta n0 (SPEC 5.3), each list pair's geometry
         for the pressure stage (pair_w, pair_inv_r) and uniform_viscosity for the next step."""
         for i in self.pt.x:
-            kind = self.pt.kind[i]
-            if kind != DUMMY and kind != REMOVED:
+            if takes_pressure(self.pt.kind[i]):  # the particles with a neighbour list
                 xi = self.pt.x[i]
                 mu_i = self.pt.mu[i]
                 n = 0.0
@@ -334,14 +333,14 @@ class MPSStages:
                     if is_fluid(kind_i) or is_fluid(self.pt.kind[j]):  # bodies meet in the DEM
                         rate = ti.max(rate, (vi - self.pt.v[j]).dot(d) * inv_r * inv_r)
                     # a body member takes no pressure from fixed particles: see the docstring
-                    near = w > 0 and not (kind_i == BODY and is_fixed_solid(self.pt.kind[j]))
+                    near = w > 0 and not (kind_i == BODY and is_fixed(self.pt.kind[j]))
                     if ti.static(self.gradient == "constraint"):
                         if near:
                             e = d * (self.c.re_n * inv_r * inv_r * inv_r)
                             weighted_p += self.pt.p[j] * e
                             weighted += e
                     else:
-                        if near and self.pt.kind[j] <= WALL:
+                        if near and takes_pressure(self.pt.kind[j]):
                             e = d * (w * inv_r * inv_r)
                             p_min = ti.min(p_min, self.pt.p[j])
                             weighted_p += self.pt.p[j] * e

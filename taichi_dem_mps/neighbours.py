@@ -17,7 +17,7 @@ import math
 import taichi as ti
 
 from .failures import SimulationFailure
-from .particles import DIM, DUMMY, REMOVED
+from .particles import DIM, REMOVED, takes_pressure
 
 # Cells per list radius. At 1 (3 x 3 cells of 3.1 l0) a particle tests ~86 candidates for its ~29
 # neighbours, at 2 (5 x 5 cells) ~60. Measured on sediment_fluid at the fast preset, 1 thread,
@@ -86,7 +86,8 @@ class CellList:
                 slot = ti.atomic_add(self.cell_fill[cid], 1)
                 self.sorted[slot] = i
                 self.sorted_x[slot] = self.particles.x[i]
-        # pass 4: every non-dummy particle's neighbours within the radius
+        # pass 4: the neighbours within the radius of every particle whose pressure is solved
+        # (a dummy has none: it only counts in the lists of others)
         r2 = self.radius * self.radius
         close2 = self.close_radius * self.close_radius
         self.overflow[None] = 0
@@ -94,8 +95,7 @@ class CellList:
         for i in self.nbr_count:
             count = 0
             close = 0
-            kind = self.particles.kind[i]
-            if kind != DUMMY and kind != REMOVED:
+            if takes_pressure(self.particles.kind[i]):
                 xi = self.particles.x[i]
                 ci = self.cell_coords(xi)
                 x_first = ti.max(ci[0] - SPAN, 0)

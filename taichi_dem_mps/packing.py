@@ -23,7 +23,7 @@ from . import __version__
 from .checkpoint import write_npz_atomically
 from .config import PRESETS
 from .geometry import build_layout
-from .particles import SEDIMENT, WATER
+from .particles import fluid_mask
 
 
 @dataclass
@@ -65,7 +65,7 @@ def settling(layout, scene):
     run's: the fills, and the fluid blocks if ``packing.fluid_time`` lets them settle."""
     mask = layout.fill >= 0
     if scene.packing.fluid_time:
-        mask |= np.isin(layout.kind, (WATER, SEDIMENT)) & (layout.body < 0)
+        mask |= fluid_mask(layout.kind) & (layout.body < 0)
     return mask
 
 

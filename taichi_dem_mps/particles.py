@@ -29,25 +29,66 @@ KIND_NAMES = {WATER: "water", SEDIMENT: "sediment", BODY: "body", WALL: "wall", 
 DIM = 2
 
 
+# Sets of kinds, one per meaning; the predicates below (ti.func for kernels, numpy masks for host
+# code) test membership of these tuples, so a set is written once and no kind is ever compared by
+# its number's order.
+MOVING_KINDS = (WATER, SEDIMENT, BODY)  # moved by the MPS step
+FLUID_KINDS = (WATER, SEDIMENT)
+# the slide's material: sediment fluid and rigid-body members (not the fixed walls)
+SOLID_PHASE_KINDS = (SEDIMENT, BODY)
+FIXED_KINDS = (WALL, DUMMY)
+PRESSURE_KINDS = (WATER, SEDIMENT, BODY, WALL)  # SPEC 5.4: all but dummy and removed particles
+
+
 @ti.func
-def is_fluid(kind):
-    return kind == WATER or kind == SEDIMENT
+def kind_in(kind, kinds: ti.template()):
+    """Whether ``kind`` is one of ``kinds`` (a tuple of the kinds above), unrolled at compile time."""
+    hit = False
+    for k in ti.static(kinds):
+        hit = hit or kind == k
+    return hit
 
 
 @ti.func
 def is_moving(kind):
-    return is_fluid(kind) or kind == BODY
+    return kind_in(kind, MOVING_KINDS)
 
 
 @ti.func
-def is_fixed_solid(kind):
-    return kind == WALL or kind == DUMMY
+def is_fluid(kind):
+    return kind_in(kind, FLUID_KINDS)
+
+
+@ti.func
+def is_solid_phase(kind):
+    return kind_in(kind, SOLID_PHASE_KINDS)
+
+
+@ti.func
+def is_fixed(kind):
+    return kind_in(kind, FIXED_KINDS)
 
 
 @ti.func
 def takes_pressure(kind):
-    """Particles whose pressure is solved (SPEC 5.4: all non-dummy particles)."""
-    return kind <= WALL
+    """Particles whose pressure is solved (dummies only fill out the walls' number density)."""
+    return kind_in(kind, PRESSURE_KINDS)
+
+
+def moving_mask(kind):
+    return np.isin(kind, MOVING_KINDS)
+
+
+def fluid_mask(kind):
+    return np.isin(kind, FLUID_KINDS)
+
+
+def solid_phase_mask(kind):
+    return np.isin(kind, SOLID_PHASE_KINDS)
+
+
+def fixed_mask(kind):
+    return np.isin(kind, FIXED_KINDS)
 
 
 @ti.data_oriented

@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 from PIL import Image, ImageDraw, ImageFont
 
-from .particles import BODY, DUMMY, REMOVED, SEDIMENT, WALL, WATER
+from .particles import BODY, DUMMY, KIND_NAMES, REMOVED, SEDIMENT, WALL, WATER, moving_mask
 
 BACKGROUND = (250, 250, 247)
 TEXT_COLOR = (25, 25, 25)
@@ -41,7 +41,6 @@ STONE_PALETTE = (
     (112, 90, 78),
     (146, 132, 146),
 )
-MOVING_KINDS = (WATER, SEDIMENT, BODY)
 # Draw order: later layers cover earlier ones where discs overlap (stones on top of the fluid).
 LAYER_ORDER = (DUMMY, WALL, WATER, SEDIMENT, BODY)
 # Diameter-l0 discs of a square-lattice clast leave holes at the cell centres, 0.707 l0 from each
@@ -126,7 +125,7 @@ def render_frame(snap, view, t=None, size=(960, 400), color_by="kind", gauges=()
     if field is not None:
         lut = _colormap_lut(cmap or COLOR_FIELDS[field][1])
         scalar, value_range = _scalar_field(snap, field, kind, value_range)
-        moving = np.isin(kind, MOVING_KINDS)
+        moving = moving_mask(kind)
         colors[moving] = lut[_lut_index(scalar[moving], value_range)]
 
     frame, body_label = (discs or numpy_discs)(x, kind, body, colors, vp, tuple(size),
@@ -216,7 +215,7 @@ def _scalar_field(snap, color_by, kind, value_range):
     else:
         values = np.asarray(snap["p"], dtype=np.float64)
     if value_range is None:
-        moving = values[np.isin(kind, MOVING_KINDS)]
+        moving = values[moving_mask(kind)]
         hi = float(np.nanpercentile(moving, 99)) if np.isfinite(moving).any() else 0.0
         value_range = (0.0, hi if hi > 0 else 1.0)
     lo, hi = float(value_range[0]), float(value_range[1])
@@ -261,7 +260,7 @@ def numpy_discs(x, kind, body, colors, vp, size, diameter_px):
 def draw_order(kind):
     """Particle indices in LAYER_ORDER, for drawing that paints later discs over earlier ones
     (GGUI's); removed particles last."""
-    rank = np.full(REMOVED + 1, len(LAYER_ORDER))
+    rank = np.full(max(KIND_NAMES) + 1, len(LAYER_ORDER))  # indexed by kind: removed ones last
     rank[list(LAYER_ORDER)] = np.arange(len(LAYER_ORDER))
     return np.argsort(rank[kind], kind="stable")
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .config import Material, tank_bounds
 from .geometry import inside
-from .particles import BODY, DUMMY, REMOVED, SEDIMENT, WALL, WATER
+from .particles import BODY, REMOVED, fixed_mask, fluid_mask
 from .rigid import compact_cluster
 
 # The paper's solid: specific gravity 2.65; the viscosity only matters where the clast's members
@@ -88,14 +88,14 @@ def check_room(scene, x, snap, l0):
     # a wall region's inner part holds no particles (only the layers the operators reach are kept)
     if any(inside(wall, x[:, 0], x[:, 1]).any() for wall in scene.walls):
         raise DropRefused("inside a wall")
-    solid = np.isin(snap["kind"], (WALL, DUMMY, BODY))
+    obstacle = fixed_mask(snap["kind"]) | (snap["kind"] == BODY)
     # discs of diameter l0 may touch but not overlap (a touching pair has no DEM force)
-    if (_distances(x, snap["x"][solid]) < l0 * (1.0 - 1e-6)).any():
+    if (_distances(x, snap["x"][obstacle]) < l0 * (1.0 - 1e-6)).any():
         raise DropRefused("overlaps a wall or another clast")
 
 
 def displace_fluid(sim, x, snap, l0):
-    fluid = np.flatnonzero(np.isin(snap["kind"], (WATER, SEDIMENT)))
+    fluid = np.flatnonzero(fluid_mask(snap["kind"]))
     inside_clast = fluid[(_distances(x, snap["x"][fluid]) < DISPLACE_WITHIN * l0).any(axis=0)]
     for i in inside_clast:
         sim.particles.kind[int(i)] = REMOVED
