@@ -2,12 +2,18 @@
 
 Everything a user can get wrong is caught here, at the edge, with one message that names the key
 path and what is allowed; the physics never sees text.
+
+Each key is declared once, as a field of the dataclass its table is read into (``key``): its
+default, the check that reads it, its unit and its meaning. The loader takes the keys a table
+allows from there, and ``python -m taichi_dem_mps.scene_reference`` writes docs/scenes.md from the
+same declarations.
 """
 
 import difflib
 import math
 import sys
-from dataclasses import MISSING, dataclass, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
+from functools import partial
 from pathlib import Path
 
 if sys.version_info >= (3, 11):
@@ -23,267 +29,22 @@ class ConfigError(ValueError):
 
 
 # Sizes no run can reach, refused when the scene is read, before anything is allocated.
-MAX_LATTICE_SITES = 50_000_000  # sites in the tank's box: ~1.6 GB for their coordinates and masks
-MAX_RECORDS = 1_000_000  # samples, frames or checkpoints in one run (a 1 s dam break takes 200)
-MAX_KERNEL_INT = 2 ** 31 - 1  # counts handed to Taichi kernels, which take 32-bit integers
+# A choice: 50 million sites take ~1.6 GB for their coordinates and masks alone.
+MAX_LATTICE_SITES = 50_000_000
+# A choice: far past any run's needs (the shipped dam break records 100 samples in its 1 s).
+MAX_RECORDS = 1_000_000
+MAX_KERNEL_INT = 2 ** 31 - 1  # Taichi kernels take 32-bit integer arguments
 
 
-# ----------------------------------------------------------------------------- typed objects
-
-@dataclass(frozen=True)
-class SolverConfig:
-    l0: float = 0.01  # particle spacing (m); the paper's value
-    dt: float = 1e-3  # time step (s), or its cap when courant is set
-    courant: float = 0.0  # if > 0, dt = courant * l0 / u_max, capped by dt
-    courant_limit: float = 0.5  # a fixed step past this Courant number is reduced (or refused)
-    adapt_dt: bool = True  # False: refuse a step past courant_limit instead of reducing it
-    precision: str = "float64"
-    re_number_density: float = 2.1  # x l0, Koshizuka & Oka (1996)
-    re_laplacian: float = 3.1  # x l0, Koshizuka & Oka (1996)
-    surface_beta: float = 0.97  # free surface where n* < beta n0 (SPEC 5.3)
-    # Ikeda et al. (2001): water's compressibility 0.45e-9 1/Pa makes the PPE strictly dominant.
-    compressibility: float = 0.45e-9
-    # Relaxation of the PPE source, a standard choice in explicit-collision MPS codes; measured in
-    # tests/test_dam_break.py against Martin & Moyce.
-    relaxation: float = 0.2
-    # Relative CG residual (of the SSOR-split system on the CPU, see pressure.py). Measured on the
-    # dam break after 150 steps: 1e-4 takes 5 iterations from the warm start where 1e-8 takes 25,
-    # and the pressures differ by 0.02 % of the peak (3772 Pa).
-    pressure_tolerance: float = 1e-4
-    # "one_kernel": whole CG in one serial kernel (launch-bound CPU runs); "kernel_per_phase":
-    # parallel kernels (GPU, big systems); "auto" picks by backend and size (solver.py).
-    pressure_solver: str = "auto"
-    max_pressure_iterations: int = 2000
-    collision_distance: float = 0.5  # x l0, Koshizuka's collision model
-    collision_restitution: float = 0.2  # Koshizuka's collision model
-    max_neighbours: int = 64  # list capacity; 2.1/3.1 l0 radii hold ~12/29 on a lattice
-    # Blow-up watch: a moving particle faster than this stops the run with a report. 50 m/s is
-    # ~10x the fastest flow in the shipped scenes (dam-break runup jet ~5 m/s, a 1 m fall 4.4 m/s).
-    max_speed: float = 50.0
-    # Pressure gradient of the correction step (mps.py): "minimum" (Koshizuka & Oka 1996) or
-    # "constraint" (the number-density constraint force, Suzuki et al. 2007; keeps still water
-    # at rest, see scenes/still_water.toml). The dam break was measured with "minimum".
-    pressure_gradient: str = "minimum"
-    # Source of the pressure Poisson equation (pressure.py): "density", the number-density
-    # deviation alone (SPEC 5.4, the paper's), or "mixed" (Tanaka & Masunaga 2010): the velocity
-    # divergence of u* plus the deviation weighed by ``relaxation``. The density source feeds on
-    # l0/dt (solver.DENSITY_SOURCE_LARGEST_L0_OVER_DT): still water from its lattice at
-    # l0 = 0.01 m and dt = 5e-5 s (constraint gradient, re_n 3.1, relaxation 0.1) stirs to
-    # 0.42 m/s RMS in 0.5 s where at 1 ms it stays at 0.012; mixed, at relaxation 0.01, it stays
-    # at 0.016 (from the settled water: 0.0064 m/s after 0.3 s, tests/test_still_water.py).
-    pressure_source: str = "density"
-
-
-@dataclass(frozen=True)
-class Material:
-    name: str
-    density: float  # kg/m^3
-    viscosity: float  # kinematic, m^2/s
-    phase: str  # "water" (liquid phase) or "sediment" (the solid phase as a fluid)
-
-
-@dataclass(frozen=True)
-class Region:
-    """A polygon (list of (x, y) vertices, metres) in which lattice sites are filled."""
-    polygon: tuple
-
-    @property
-    def bounds(self):
-        xs = [p[0] for p in self.polygon]
-        ys = [p[1] for p in self.polygon]
-        return (min(xs), min(ys)), (max(xs), max(ys))
-
-
-@dataclass(frozen=True)
-class FluidBlock:
-    material: str
-    region: Region
-
-
-@dataclass(frozen=True)
-class Body:
-    """A rigid clast of MPS particles: a compact cluster of ``particles`` around ``centre``, or a
-    hand-drawn ``mask`` (rows of '#' and '.', top row first) whose bottom-left cell is ``origin``."""
-    material: str
-    particles: int = 0
-    centre: tuple = None
-    mask: tuple = None
-    origin: tuple = None
-
-
-@dataclass(frozen=True)
-class Clasts:
-    """``count`` compact clasts of ``particles`` particles each, of ``material``."""
-    particles: int
-    count: int
-    material: str
-
-
-@dataclass(frozen=True)
-class Fill:
-    """A pile of ``solid_particles`` solid particles in ``region``, filled from the lowest lattice
-    sites up (so its top is flat): the clasts first, spread evenly through the pile, then sediment
-    fluid of ``material`` in the sites between them. Without a material the clasts are stacked
-    from the bottom up and the gaps between them stay empty."""
-    region: Region
-    solid_particles: int
-    clasts: tuple = ()
-    material: str = None
-
-
-@dataclass(frozen=True)
-class PackingConfig:
-    """The pre-computation that lets a fill settle behind its gates before t = 0 (SPEC 7)."""
-    # s; a choice: at 0bc16c3 the landslide piles settled in 0.7-1.7 s (summary.json's
-    # packing.settle_time_s), and one seeded pile of the cobble mixture ran to it (0.037 m/s)
-    max_time: float = 2.0
-    rest_speed: float = 0.02  # m/s; settled once the fill's RMS speed is below this
-    min_time: float = 0.2  # s; never stop before the pile has had time to start moving
-    # 0: the fill settles as drawn. N > 0: another realisation of the same pile, from the fill
-    # displaced by a tiny seeded offset before it settles (packing.jittered_fill). A landslide's
-    # wave depends on how its pile fell, so a few seeds give the spread of an outcome.
-    seed: int = 0
-    # s; > 0: the [[fluids]] blocks take part in the packing run for at least this long and start
-    # from where they came to rest. A square lattice is no equilibrium of the discrete pressure
-    # forces at a free surface: from it, still water's top rows slip sideways by up to 2.5 l0 in
-    # its first 1.5 s and then stay (scenes/still_water.toml). 0: they start from the lattice.
-    fluid_time: float = 0.0
-    # The preset (PRESETS) whose knobs the packing runs with; None: the run's own. The fast and
-    # balanced presets set "balanced", so they start from one pile and differ only by their
-    # numerics: with a pile of its own, a landslide's first crest moved by 15 % and more with how
-    # the pile fell (README, The landslide). The paper preset settles its own (see PRESETS).
-    preset: str = None
-
-
-@dataclass(frozen=True)
-class DEMConfig:
-    k_n: float = 1.0e6  # N/m, the paper
-    k_s: float = 1.0e5  # N/m, the paper
-    eta_n: float = None  # Ns/m; None: dem.ETA_N (calibrated: see dem.py)
-    eta_s: float = None  # Ns/m; None: dem.ETA_S
-    mu_f: float = 0.5  # Coulomb friction; the paper is silent, a common value for gravel
-    substeps: int = 100  # the paper: dt_DEM = dt_MPS / 100
-    cohesion: bool = False  # paper eq. 17; off in the paper's runs
-    sediment_contacts: bool = False  # sediment fluid also a DEM partner (uniform DEM-MPS, 2003)
-
-
-@dataclass(frozen=True)
-class FrontOutput:
-    origin: float = 0.0  # x of the back wall's face (m)
-    column_width: float = 0.25  # a of Martin & Moyce (m)
-
-
-@dataclass(frozen=True)
-class BottomPressureOutput:
-    x: tuple = (0.0, 1.0)  # x range of bottom wall particles averaged (m)
-    depth: float = 0.3  # still-water depth for rho g h (m)
-
-
-@dataclass(frozen=True)
-class ReboundOutput:
-    body: int = 0  # which body's bounces to measure
-
-
-@dataclass(frozen=True)
-class GaugeOutput:
-    x: tuple  # gauge positions (m)
-    level: float  # still-water level (m): eta = surface - level
-    width: float = 0.04  # m: the water column a gauge averages over (4 l0 at the default l0)
-
-
-@dataclass(frozen=True)
-class SlideOutput:
-    level: float  # still-water level (m): a solid particle below it has entered the water
-    slope: float  # slope angle (degrees) of the bed the slide runs down, toe at x = 0, y = 0
-
-
-@dataclass(frozen=True)
-class OutputConfig:
-    interval: float = 0.01  # s between recorded samples
-    front: FrontOutput = None
-    bottom_pressure: BottomPressureOutput = None
-    rebounds: ReboundOutput = None
-    gauges: GaugeOutput = None
-    slide: SlideOutput = None
-    snapshots: tuple = ()  # s: times at which a PNG of the scene is written
-    checkpoint_interval: float = None  # s of simulated time between checkpoints; None: none
-
-
-@dataclass(frozen=True)
-class SceneConfig:
-    name: str
-    description: str
-    duration: float
-    gravity: tuple
-    solver: SolverConfig
-    materials: dict
-    walls: tuple
-    fluids: tuple
-    output: OutputConfig
-    bodies: tuple = ()
-    dem: DEMConfig = DEMConfig()
-    gates: tuple = ()  # wall Regions that stand during packing and are removed at t = 0
-    fills: tuple = ()
-    packing: PackingConfig = PackingConfig()
-    source: str = ""
-    preset: str = None  # the preset the knobs came from (PRESETS), if any
-
-    def with_solver(self, **changes):
-        return replace(self, solver=replace(self.solver, **changes))
-
-
-# ----------------------------------------------------------------------------- presets
-
-# Bundles of the accuracy knobs (SPEC 9), chosen by a scene's top-level ``preset`` or by
-# ``--preset``; a knob the scene file sets beside its preset, or the command line sets beside
-# ``--preset``, wins over the bundle. Each bundle names its pressure source, so a packing that
-# runs with a preset's knobs (PackingConfig.preset) keeps it whatever source the run is given.
-PRESETS = {
-    # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
-    # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
-    # Faithful, not the most accurate here: it stirs the landslide tank's water (eta RMS 6.1-8.7 mm
-    # at the gauge before any wave at 0bc16c3, against 0.3-0.7 mm for balanced; bench presets),
-    # the gradient and, at this step, the density source too (solver.short_step_warning).
-    # Its packing runs with these knobs: from the pile the balanced knobs settle,
-    # the relaxed source at dt = 5e-5 s threw sediment out at 72-6300 m/s in its first two steps
-    # (at 3106570; not looked into: likely the pile's spacings, settled at re_n 3.1, read at 2.1).
-    "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
-                         "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4,
-                         "pressure_source": "density"},
-              "dem": {"substeps": 100}},
-    # What the shipped two-fluid and landslide scenes use: dt = 1 ms, the constraint-force gradient
-    # with the still-water settings (scenes/still_water.toml: re_n 3.1, relaxation 0.1), the
-    # paper's 100 substeps (dt_DEM = 1e-5 s, 115 per single-particle contact time). Balanced and
-    # fast settle their piles with these knobs, so both start from one pile (PackingConfig.preset).
-    "balanced": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
-                            "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.1,
-                            "pressure_tolerance": 1e-4, "pressure_source": "density"},
-                 "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
-    # A longer step and a looser solve: dt = 1.5 ms, 40 substeps (dem.suggest_substeps: 39 for 30
-    # DEM steps per contact time), CG to 1e-3. At 2 ms a splash particle left the landslide tank
-    # at 6.8 m/s (sediment_fluid_cobbles, t = 0.89 s); 1.5 ms runs the landslides through. Still
-    # water's bottom pressure (2-3 s) reads -4.5 % at relaxation 0.1 with a 2 ms step (-2.2 % at
-    # 1 ms), -2.75 % at 0.2 and -1.8 % at 0.3; at 1.5 ms -2.95 % at 0.1 and -2.35 % at 0.2:
-    # hence 0.3.
-    "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
-                        "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
-                        "pressure_tolerance": 1e-3, "pressure_source": "density"},
-             "dem": {"substeps": 40}, "packing": {"preset": "balanced"}},
-}
-
-
-def with_preset(data, preset, path="preset"):
-    """Scene data with a preset's knobs under its own [solver] and [dem] tables (the file's
-    values win)."""
-    name = _string(preset, path, tuple(PRESETS))
-    return merged({k: dict(v) for k, v in PRESETS[name].items()}, data)
-
-
-# ----------------------------------------------------------------------------- validation
+# ----------------------------------------------------------------------------- value checks
 
 def _suggest(key, allowed):
     close = difflib.get_close_matches(key, allowed, n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _join(path, key):
+    return f"{path}.{key}" if path else key
 
 
 def _check_keys(table, allowed, path):
@@ -291,8 +52,7 @@ def _check_keys(table, allowed, path):
         raise ConfigError(f"{path or 'scene'}: expected a table, got {type(table).__name__}")
     for key in table:
         if key not in allowed:
-            where = f"{path}.{key}" if path else key
-            raise ConfigError(f"{where}: unknown key{_suggest(key, allowed)}; allowed: "
+            raise ConfigError(f"{_join(path, key)}: unknown key{_suggest(key, allowed)}; allowed: "
                               f"{', '.join(sorted(allowed))}")
 
 
@@ -321,151 +81,16 @@ def _string(value, path, choices=None):
     return value
 
 
-def _point(value, path):
-    if not isinstance(value, list) or len(value) != 2:
-        raise ConfigError(f"{path}: expected a point [x, y] in metres, got {value!r}")
-    return (_number(value[0], f"{path}[0]"), _number(value[1], f"{path}[1]"))
-
-
-def _region(table, path):
-    """A region is `box = [[x0, y0], [x1, y1]]` or `polygon = [[x, y], ...]`."""
-    shapes = [k for k in ("box", "polygon") if k in table]
-    if len(shapes) != 1:
-        raise ConfigError(f"{path}: give exactly one of 'box' or 'polygon'")
-    if shapes[0] == "box":
-        box = table["box"]
-        if not isinstance(box, list) or len(box) != 2:
-            raise ConfigError(f"{path}.box: expected [[x0, y0], [x1, y1]], got {box!r}")
-        (x0, y0), (x1, y1) = _point(box[0], f"{path}.box[0]"), _point(box[1], f"{path}.box[1]")
-        if not (x1 > x0 and y1 > y0):
-            raise ConfigError(f"{path}.box: the second corner must be above and right of the first")
-        return Region(((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
-    poly = table["polygon"]
-    if not isinstance(poly, list) or len(poly) < 3:
-        raise ConfigError(f"{path}.polygon: expected at least 3 points [[x, y], ...]")
-    pts = tuple(_point(p, f"{path}.polygon[{k}]") for k, p in enumerate(poly))
-    area = 0.5 * sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(pts, pts[1:] + pts[:1]))
-    if abs(area) <= 0:
-        raise ConfigError(f"{path}.polygon: has zero area")
-    return Region(pts)
-
-
-def _dataclass_table(cls, table, path, checks):
-    """Read a table into a frozen dataclass, using the defaults for absent keys; a key without a
-    default must be there."""
-    names = [f.name for f in fields(cls)]
-    _check_keys(table, names, path)
-    required = [f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING]
-    for key in required:
-        if key not in table:
-            raise ConfigError(f"{path}.{key}: missing; {path} needs {', '.join(required)}")
-    values = {}
-    for key, value in table.items():
-        values[key] = checks[key](value, f"{path}.{key}")
-    return cls(**values)
-
-
-def _solver(table, path="solver"):
-    pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
-    frac = lambda v, p: _number(v, p, positive=True, maximum=1.0)  # noqa: E731
-    checks = {
-        "l0": pos, "dt": pos,
-        "courant": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
-        "courant_limit": frac,
-        "adapt_dt": _boolean,
-        "precision": lambda v, p: _string(v, p, ("float32", "float64")),
-        "re_number_density": lambda v, p: _number(v, p, minimum=1.2, maximum=5.0),
-        "re_laplacian": lambda v, p: _number(v, p, minimum=1.2, maximum=5.0),
-        "surface_beta": lambda v, p: _number(v, p, minimum=0.5, maximum=1.0),
-        "compressibility": lambda v, p: _number(v, p, minimum=0.0),
-        "relaxation": frac,
-        "pressure_tolerance": lambda v, p: _number(v, p, positive=True, maximum=0.1),
-        "max_pressure_iterations": lambda v, p: _number(v, p, integer=True, minimum=1,
-                                                        maximum=MAX_KERNEL_INT),
-        "pressure_solver": lambda v, p: _string(v, p, ("auto", "one_kernel", "kernel_per_phase")),
-        "collision_distance": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
-        "collision_restitution": lambda v, p: _number(v, p, minimum=0.0, maximum=1.0),
-        "max_neighbours": lambda v, p: _number(v, p, integer=True, minimum=8, maximum=512),
-        "max_speed": lambda v, p: _number(v, p, positive=True),
-        "pressure_gradient": lambda v, p: _string(v, p, ("minimum", "constraint")),
-        "pressure_source": lambda v, p: _string(v, p, ("density", "mixed")),
-    }
-    cfg = _dataclass_table(SolverConfig, table, path, checks)
-    if cfg.re_laplacian < cfg.re_number_density:
-        raise ConfigError(f"{path}.re_laplacian: must be >= re_number_density "
-                          f"({cfg.re_number_density}); got {cfg.re_laplacian}")
-    return cfg
-
-
 def _boolean(value, path):
     if not isinstance(value, bool):
         raise ConfigError(f"{path}: expected true or false, got {value!r}")
     return value
 
 
-def _materials(table, path="materials"):
-    if not isinstance(table, dict) or not table:
-        raise ConfigError(f"{path}: expected at least one material table, e.g. [materials.water]")
-    out = {}
-    for name, mat in table.items():
-        _check_keys(mat, ("density", "viscosity", "phase"), f"{path}.{name}")
-        for key in ("density", "viscosity"):
-            if key not in mat:
-                raise ConfigError(f"{path}.{name}.{key}: missing (density in kg/m^3, "
-                                  f"viscosity kinematic in m^2/s)")
-        # A material called water is the liquid phase unless it says otherwise.
-        phase = _string(mat.get("phase", "water" if name == "water" else "sediment"),
-                        f"{path}.{name}.phase", ("water", "sediment"))
-        out[name] = Material(name, _number(mat["density"], f"{path}.{name}.density", positive=True),
-                             _number(mat["viscosity"], f"{path}.{name}.viscosity", minimum=0.0),
-                             phase)
-    return out
-
-
-def _list_of_tables(value, path):
-    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
-        raise ConfigError(f"{path}: expected an array of tables ([[{path}]])")
-    return value
-
-
-def _output(table, path="output"):
-    _check_keys(table, ("interval", "front", "bottom_pressure", "rebounds", "gauges", "slide",
-                        "snapshots", "checkpoint_interval"), path)
-    interval = _number(table.get("interval", 0.01), f"{path}.interval", positive=True)
-    checkpoint_interval = None
-    if "checkpoint_interval" in table:
-        checkpoint_interval = _number(table["checkpoint_interval"], f"{path}.checkpoint_interval",
-                                      positive=True)
-    front = bottom = None
-    if "front" in table:
-        front = _dataclass_table(FrontOutput, table["front"], f"{path}.front", {
-            "origin": _number, "column_width": lambda v, p: _number(v, p, positive=True)})
-    if "bottom_pressure" in table:
-        def x_range(v, p):
-            a, b = _point(v, p)
-            if b <= a:
-                raise ConfigError(f"{p}: expected [x_min, x_max] with x_max > x_min")
-            return (a, b)
-        bottom = _dataclass_table(BottomPressureOutput, table["bottom_pressure"],
-                                  f"{path}.bottom_pressure",
-                                  {"x": x_range, "depth": lambda v, p: _number(v, p, positive=True)})
-    rebounds = None
-    if "rebounds" in table:
-        rebounds = _dataclass_table(ReboundOutput, table["rebounds"], f"{path}.rebounds",
-                                    {"body": lambda v, p: _number(v, p, integer=True, minimum=0)})
-    gauges = slide = None
-    if "gauges" in table:
-        gauges = _dataclass_table(GaugeOutput, table["gauges"], f"{path}.gauges", {
-            "x": _number_list, "level": _number,
-            "width": lambda v, p: _number(v, p, positive=True)})
-    if "slide" in table:
-        slide = _dataclass_table(SlideOutput, table["slide"], f"{path}.slide", {
-            "level": _number, "slope": lambda v, p: _number(v, p, positive=True, maximum=89.0)})
-    snapshots = ()
-    if "snapshots" in table:
-        snapshots = tuple(sorted(_number_list(table["snapshots"], f"{path}.snapshots", minimum=0.0)))
-    return OutputConfig(interval, front, bottom, rebounds, gauges, slide, snapshots,
-                        checkpoint_interval=checkpoint_interval)
+def _point(value, path):
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(f"{path}: expected a point [x, y] in metres, got {value!r}")
+    return (_number(value[0], f"{path}[0]"), _number(value[1], f"{path}[1]"))
 
 
 def _number_list(value, path, **limits):
@@ -474,130 +99,708 @@ def _number_list(value, path, **limits):
     return tuple(_number(v, f"{path}[{k}]", **limits) for k, v in enumerate(value))
 
 
-TOP_KEYS = ("name", "description", "duration", "gravity", "solver", "materials", "walls", "fluids",
-            "output", "bodies", "dem", "gates", "fills", "packing", "preset")
+def _list_of_tables(value, path):
+    if not isinstance(value, list) or not all(isinstance(t, dict) for t in value):
+        raise ConfigError(f"{path}: expected an array of tables ([[{path}]])")
+    return value
+
+
+@dataclass(frozen=True)
+class Check:
+    """How a key's value is read: ``read(value, path, **context)`` returns it checked or raises
+    ConfigError. ``kind`` and ``rule`` name its type and allowed values in the reference;
+    ``keys`` are the keys of the table (or of each table) the value holds."""
+    read: object
+    kind: str
+    rule: str = ""
+    keys: tuple = ()
+
+    def __call__(self, value, path, **context):
+        return self.read(value, path, **context)
+
+
+def _figure(x):
+    return format(x, "g") if isinstance(x, float) else str(x)
+
+
+def number(*, positive=False, minimum=None, maximum=None, integer=False):
+    """The Check of a finite number within the given bounds."""
+    bounds = (["> 0"] if positive else []) + [f"{op} {_figure(x)}" for op, x in
+                                              ((">=", minimum), ("<=", maximum)) if x is not None]
+    read = partial(_number, positive=positive, minimum=minimum, maximum=maximum, integer=integer)
+    return Check(read, "integer" if integer else "float", ", ".join(bounds))
+
+
+def choice(choices=None):
+    """The Check of a string: any, or one of ``choices``."""
+    choices = None if choices is None else tuple(choices)
+    return Check(partial(_string, choices=choices), "string",
+                 "one of " + " | ".join(choices) if choices else "")
+
+
+BOOLEAN = Check(_boolean, "boolean")
+POINT = Check(_point, "[x, y]")
+
+
+def _material_name(value, path, materials):
+    return _string(value, path, tuple(materials))
+
+
+MATERIAL = Check(_material_name, "string", "a name under [materials]")
+
+
+@dataclass(frozen=True)
+class Key:
+    """A key of a scene table: how its value is read, its unit, its meaning, and its default
+    (MISSING: the key is required, unless ``absent`` says what its absence means)."""
+    name: str
+    check: Check
+    unit: str
+    doc: str
+    default: object
+    absent: str = ""
+
+
+def key(default=MISSING, *, check, unit, doc, absent=""):
+    """A dataclass field that is a key of its table: its default, the check that reads it, its unit
+    ("-" where it has none) and its meaning, for the loader and the reference alike."""
+    return field(default=default, metadata={"key": Key("", check, unit, doc, default, absent)})
+
+
+def table_keys(cls):
+    """The keys of a table read into ``cls``: its key fields in order, a field read from several
+    keys (a region: box or polygon) standing for them."""
+    out = []
+    for f in fields(cls):
+        if "keys" in f.metadata:
+            out += f.metadata["keys"]
+        elif "key" in f.metadata:
+            out.append(replace(f.metadata["key"], name=f.name))
+    return tuple(out)
+
+
+def _names(cls):
+    return tuple(k.name for k in table_keys(cls))
+
+
+def _required(cls):
+    return [k.name for k in table_keys(cls) if k.default is MISSING and not k.absent]
+
+
+def _reader(cls, table, path):
+    """A function giving a key of ``table`` (a table of ``cls``) read by its check, or the key's
+    default when the table does not hold it."""
+    keys = {k.name: k for k in table_keys(cls)}
+
+    def read(name, **context):
+        if name not in table:
+            return keys[name].default
+        return keys[name].check(table[name], _join(path, name), **context)
+    return read
+
+
+def _dataclass_table(cls, table, path):
+    """Read a table into a frozen dataclass, using the defaults for absent keys; a key without a
+    default must be there."""
+    _check_keys(table, _names(cls), path)
+    required = _required(cls)
+    for name in required:
+        if name not in table:
+            raise ConfigError(f"{path}.{name}: missing; {path} needs {', '.join(required)}")
+    read = _reader(cls, table, path)
+    return cls(**{name: read(name) for name in table})
+
+
+def table(cls, read=None):
+    """The Check of a table read into ``cls``: by ``read`` where it checks more than its keys."""
+    return Check(read or partial(_dataclass_table, cls), "table", keys=table_keys(cls))
+
+
+# ----------------------------------------------------------------------------- regions
+
+@dataclass(frozen=True)
+class Region:
+    """A polygon (list of (x, y) vertices, metres) in which lattice sites are filled."""
+    polygon: tuple
+
+    @property
+    def bounds(self):
+        xs = [p[0] for p in self.polygon]
+        ys = [p[1] for p in self.polygon]
+        return (min(xs), min(ys)), (max(xs), max(ys))
+
+
+def _box(box, path):
+    if not isinstance(box, list) or len(box) != 2:
+        raise ConfigError(f"{path}: expected [[x0, y0], [x1, y1]], got {box!r}")
+    (x0, y0), (x1, y1) = _point(box[0], f"{path}[0]"), _point(box[1], f"{path}[1]")
+    if not (x1 > x0 and y1 > y0):
+        raise ConfigError(f"{path}: the second corner must be above and right of the first")
+    return Region(((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
+
+
+def _polygon(poly, path):
+    if not isinstance(poly, list) or len(poly) < 3:
+        raise ConfigError(f"{path}: expected at least 3 points [[x, y], ...]")
+    pts = tuple(_point(p, f"{path}[{k}]") for k, p in enumerate(poly))
+    area = 0.5 * sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(pts, pts[1:] + pts[:1]))
+    if abs(area) <= 0:
+        raise ConfigError(f"{path}: has zero area")
+    return Region(pts)
+
+
+ONE_SHAPE = "give exactly one of box and polygon"
+REGION_KEYS = (
+    Key("box", Check(_box, "[[x0, y0], [x1, y1]]", "x1 > x0, y1 > y0"), "m",
+        "a rectangle: its lower-left and upper-right corners", MISSING, ONE_SHAPE),
+    Key("polygon", Check(_polygon, "[[x, y], ...]", ">= 3 vertices, non-zero area"), "m",
+        "a polygon: its vertices in order", MISSING, ONE_SHAPE),
+)
+
+
+def region_field():
+    """A dataclass field read from a table's box or polygon key (REGION_KEYS)."""
+    return field(metadata={"keys": REGION_KEYS})
+
+
+def _region(table, path):
+    """A region is `box = [[x0, y0], [x1, y1]]` or `polygon = [[x, y], ...]`."""
+    shapes = [k for k in REGION_KEYS if k.name in table]
+    if len(shapes) != 1:
+        raise ConfigError(f"{path}: give exactly one of 'box' or 'polygon'")
+    return shapes[0].check(table[shapes[0].name], f"{path}.{shapes[0].name}")
+
+
+def _wall(t, path):
+    _check_keys(t, tuple(k.name for k in REGION_KEYS), path)
+    return _region(t, path)
+
+
+def _regions(value, path):
+    """Wall regions: [[walls]] or [[gates]]."""
+    return tuple(_wall(t, f"{path}[{k}]") for k, t in enumerate(_list_of_tables(value, path)))
+
+
+def _walls(value, path):
+    walls = _regions(value, path)
+    if not walls:
+        raise ConfigError(f"{path}: a scene needs at least one wall region")
+    return walls
+
+
+REGIONS = Check(_regions, "array of tables", keys=REGION_KEYS)
+
+
+# ----------------------------------------------------------------------------- presets
+
+# Bundles of the accuracy knobs (SPEC 9), chosen by a scene's top-level ``preset`` or by
+# ``--preset``; a knob the scene file sets beside its preset, or the command line sets beside
+# ``--preset``, wins over the bundle. Each bundle names its pressure source, so a packing that
+# runs with a preset's knobs (PackingConfig.preset) keeps it whatever source the run is given.
+# The figures below are measured by `python -m taichi_dem_mps.bench presets` unless they say where.
+PRESETS = {
+    # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
+    # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
+    # Faithful, not the most accurate here: the gradient and, at this step, the density source
+    # (solver.short_step_warning) stir the landslide tank's water, eta RMS 6.1-8.7 mm at the gauge
+    # before any wave against 0.3-0.7 mm for balanced. It settles its own pile, with these knobs:
+    # from the pile the balanced knobs settle, the relaxed source at this step threw sediment out
+    # at 72-6300 m/s in its first two steps (the likely cause, unconfirmed: the pile's spacings,
+    # settled at re_n 3.1, read at 2.1).
+    "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
+                         "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4,
+                         "pressure_source": "density"},
+              "dem": {"substeps": 100}},
+    # What the shipped two-fluid and landslide scenes use: dt = 1 ms, the constraint-force gradient
+    # with the still-water settings (scenes/still_water.toml: re_n 3.1, relaxation 0.1), the
+    # paper's 100 substeps (dt_DEM = 1e-5 s, 115 per single-particle contact time). Balanced and
+    # fast settle their piles with these knobs, so both start from one pile (PackingConfig.preset).
+    "balanced": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
+                            "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.1,
+                            "pressure_tolerance": 1e-4, "pressure_source": "density"},
+                 "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
+    # A longer step and a looser solve: dt = 1.5 ms, the longest step tried that runs the four
+    # landslides through (at 2 ms a splash particle left the tank of sediment_fluid_cobbles at
+    # 6.8 m/s); 40 substeps (dem.suggest_substeps: 39 for 30 DEM steps per contact time); CG to
+    # 1e-3. Relaxation 0.3: a longer step leaves still water's bottom pressure further below
+    # rho g h and a larger relaxation lifts it back (scenes/still_water.toml over 2-3 s, at 1.5 ms:
+    # -2.95 % at 0.1, -2.35 % at 0.2; -2.2 % for balanced).
+    "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
+                        "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
+                        "pressure_tolerance": 1e-3, "pressure_source": "density"},
+             "dem": {"substeps": 40}, "packing": {"preset": "balanced"}},
+}
+
+
+def with_preset(data, preset, path="preset"):
+    """Scene data with a preset's knobs under its own [solver] and [dem] tables (the file's
+    values win)."""
+    name = _string(preset, path, tuple(PRESETS))
+    return merged({k: dict(v) for k, v in PRESETS[name].items()}, data)
+
+
+# ----------------------------------------------------------------------------- tables
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """[solver]: the MPS discretisation and its numerics."""
+    l0: float = key(0.01, check=number(positive=True), unit="m",
+                    doc="particle spacing: the lattice the scene is filled on (the paper's value)")
+    dt: float = key(1e-3, check=number(positive=True), unit="s",
+                    doc="time step, or its cap when courant > 0 (the balanced preset's step)")
+    courant: float = key(0.0, check=number(minimum=0.0, maximum=1.0), unit="-",
+                         doc="if > 0, dt = courant * l0 / u_max, capped by dt; 0: a fixed step")
+    # A choice: a particle moves by at most half a spacing in a step, and a closing pair by half
+    # its distance (tests/test_extremes.py).
+    courant_limit: float = key(0.5, check=number(positive=True, maximum=1.0), unit="-",
+                               doc="a fixed step past this Courant number is shortened (or refused, "
+                                   "see adapt_dt)")
+    adapt_dt: bool = key(True, check=BOOLEAN, unit="-",
+                         doc="false: refuse a step past courant_limit instead of shortening it")
+    precision: str = key("float64", check=choice(("float32", "float64")), unit="-",
+                         doc="floating-point precision of the particle fields and the pressure solve")
+    re_number_density: float = key(2.1, check=number(minimum=1.2, maximum=5.0), unit="l0",
+                                   doc="kernel radius of the particle number density (Koshizuka & "
+                                       "Oka 1996)")
+    re_laplacian: float = key(3.1, check=number(minimum=1.2, maximum=5.0), unit="l0",
+                              doc="kernel radius of the Laplacian (Koshizuka & Oka 1996); must be >= "
+                                  "re_number_density")
+    surface_beta: float = key(0.97, check=number(minimum=0.5, maximum=1.0), unit="-",
+                              doc="a particle is on the free surface where n* < beta n0 (SPEC 5.3)")
+    # Ikeda et al. (2001): water's compressibility makes the PPE strictly diagonally dominant.
+    compressibility: float = key(0.45e-9, check=number(minimum=0.0), unit="1/Pa",
+                                 doc="compressibility in the PPE (water's, Ikeda et al. 2001)")
+    # A standard choice in explicit-collision MPS codes; measured in tests/test_dam_break.py
+    # against Martin & Moyce.
+    relaxation: float = key(0.2, check=number(positive=True, maximum=1.0), unit="-",
+                            doc="relaxation of the PPE source")
+    # Measured on the dam break after 150 steps: 1e-4 takes 5 CG iterations from the warm start
+    # where 1e-8 takes 25, and the pressures differ by 0.02 % of the peak (3772 Pa).
+    pressure_tolerance: float = key(1e-4, check=number(positive=True, maximum=0.1), unit="-",
+                                    doc="relative CG residual of the pressure solve (of the "
+                                        "SSOR-split system on the CPU, see pressure.py)")
+    pressure_solver: str = key("auto", check=choice(("auto", "one_kernel", "kernel_per_phase")),
+                               unit="-",
+                               doc="one_kernel: the whole CG in one serial kernel (launch-bound CPU "
+                                   "runs); kernel_per_phase: parallel kernels (GPU, big systems); "
+                                   "auto: by backend and size (solver.py)")
+    # A cap, not a target: a solve that stops there ends the run with a report (pressure.py).
+    max_pressure_iterations: int = key(2000, check=number(integer=True, minimum=1, maximum=MAX_KERNEL_INT),
+                                       unit="-", doc="CG iterations before the solve is reported "
+                                                     "as not converged")
+    collision_distance: float = key(0.5, check=number(minimum=0.0, maximum=1.0), unit="l0",
+                                    doc="particles closer than this collide (Koshizuka's collision "
+                                        "model); 0: no collisions")
+    collision_restitution: float = key(0.2, check=number(minimum=0.0, maximum=1.0), unit="-",
+                                       doc="restitution of a collision (Koshizuka's collision model)")
+    # Room to spare: the 2.1 and 3.1 l0 radii hold ~12 and ~29 neighbours on a lattice.
+    max_neighbours: int = key(64, check=number(integer=True, minimum=8, maximum=512), unit="-",
+                              doc="capacity of a particle's neighbour list")
+    # ~10x the fastest flow in the shipped scenes (the dam break's runup jet ~5 m/s, a 1 m fall
+    # 4.4 m/s), so only a blow-up reaches it.
+    max_speed: float = key(50.0, check=number(positive=True), unit="m/s",
+                           doc="a moving particle faster than this stops the run with a report")
+    # The dam break (tests/test_dam_break.py) is measured with "minimum".
+    pressure_gradient: str = key("minimum", check=choice(("minimum", "constraint")), unit="-",
+                                 doc="gradient of the correction step (mps.py): minimum (Koshizuka & "
+                                     "Oka 1996) or constraint (the number-density constraint force, "
+                                     "Suzuki et al. 2007; keeps still water at rest, "
+                                     "scenes/still_water.toml)")
+    # The paper's (SPEC 5.4). It feeds on l0/dt (solver.DENSITY_SOURCE_LARGEST_L0_OVER_DT): at
+    # l0 = 0.01 m and dt = 5e-5 s it stirs settled still water to 0.29-0.44 m/s RMS in 0.3 s, where
+    # the mixed source at relaxation 0.01 holds it at 0.0064 m/s (tests/test_still_water.py).
+    pressure_source: str = key("density", check=choice(("density", "mixed")), unit="-",
+                               doc="source of the PPE (pressure.py): density, the number-density "
+                                   "deviation alone (SPEC 5.4, the paper's), or mixed (Tanaka & "
+                                   "Masunaga 2010), the velocity divergence of u* plus the deviation "
+                                   "weighed by relaxation")
+
+
+def _solver(table, path="solver"):
+    cfg = _dataclass_table(SolverConfig, table, path)
+    if cfg.re_laplacian < cfg.re_number_density:
+        raise ConfigError(f"{path}.re_laplacian: must be >= re_number_density "
+                          f"({cfg.re_number_density}); got {cfg.re_laplacian}")
+    return cfg
+
+
+@dataclass(frozen=True)
+class Material:
+    """[materials.NAME]: a material, named by its table."""
+    name: str = field(metadata={"not_a_key": "the table's name"})
+    density: float = key(check=number(positive=True), unit="kg/m^3", doc="density")
+    viscosity: float = key(check=number(minimum=0.0), unit="m^2/s", doc="kinematic viscosity")
+    phase: str = key(check=choice(("water", "sediment")), unit="-",
+                     doc="water: the liquid phase; sediment: the solid phase as a fluid",
+                     absent="water for a material named water, else sediment")
+
+
+def _materials(table, path="materials"):
+    if not isinstance(table, dict) or not table:
+        raise ConfigError(f"{path}: expected at least one material table, e.g. [materials.water]")
+    out = {}
+    for name, mat in table.items():
+        where = f"{path}.{name}"
+        _check_keys(mat, _names(Material), where)
+        for required in _required(Material):
+            if required not in mat:
+                raise ConfigError(f"{where}.{required}: missing (density in kg/m^3, "
+                                  f"viscosity kinematic in m^2/s)")
+        # A material called water is the liquid phase unless it says otherwise.
+        read = _reader(Material, {"phase": "water" if name == "water" else "sediment", **mat}, where)
+        phase = read("phase")
+        out[name] = Material(name, read("density"), read("viscosity"), phase)
+    return out
+
+
+@dataclass(frozen=True)
+class FluidBlock:
+    """[[fluids]]: a block of fluid particles on the lattice sites of a region."""
+    material: str = key(check=MATERIAL, unit="-", doc="what the block is made of")
+    region: Region = region_field()
+
+
+def _fluid(t, path, materials):
+    _check_keys(t, _names(FluidBlock), path)
+    if "material" not in t:
+        raise ConfigError(f"{path}.material: missing; one of {', '.join(materials)}")
+    return FluidBlock(_reader(FluidBlock, t, path)("material", materials=materials), _region(t, path))
+
+
+def _fluids(value, path, materials):
+    return tuple(_fluid(t, f"{path}[{k}]", materials) for k, t in enumerate(_list_of_tables(value, path)))
+
+
+def _clast_size(value, path):
+    n = _number(value, path, integer=True)
+    if n < 2:
+        raise ConfigError(f"{path}: a rigid body needs at least 2 particles, got {n}")
+    return n
+
+
+CLAST_SIZE = Check(_clast_size, "integer", ">= 2")
+
+
+def _mask(value, path):
+    if not isinstance(value, list) or not value or not all(isinstance(r, str) for r in value):
+        raise ConfigError(f"{path}: expected a list of strings of '#' and '.'")
+    return tuple(value)
+
+
+@dataclass(frozen=True)
+class Body:
+    """[[bodies]]: a rigid clast of MPS particles: a compact cluster of ``particles`` around
+    ``centre``, or a hand-drawn ``mask`` (rows of '#' and '.', top row first) whose bottom-left
+    cell is ``origin``."""
+    material: str = key(check=MATERIAL, unit="-", doc="what the clast is made of")
+    particles: int = key(0, check=CLAST_SIZE, unit="-",
+                         doc="a compact clast of this many particles around centre",
+                         absent="none: a drawn clast (mask)")
+    centre: tuple = key(None, check=POINT, unit="m", doc="the compact clast's centre",
+                        absent="required with particles")
+    mask: tuple = key(None, check=Check(_mask, "array of strings"), unit="l0",
+                      doc="a drawn clast: rows of '#' (a particle) and '.' (none), top row first, "
+                          "one cell per l0", absent="none: a compact clast (particles)")
+    origin: tuple = key(None, check=POINT, unit="m", doc="the centre of the mask's bottom-left cell",
+                        absent="required with mask")
 
 
 def _body(t, path, materials):
-    _check_keys(t, ("material", "particles", "centre", "mask", "origin"), path)
+    _check_keys(t, _names(Body), path)
     if "material" not in t:
         raise ConfigError(f"{path}.material: missing; one of {', '.join(materials)}")
-    mat = _string(t["material"], f"{path}.material", tuple(materials))
+    read = _reader(Body, t, path)
+    mat = read("material", materials=materials)
     if ("particles" in t) == ("mask" in t):
         raise ConfigError(f"{path}: give either 'particles' with 'centre' (a compact clast) or "
                           f"'mask' with 'origin' (a drawn shape)")
     if "particles" in t:
-        n = _number(t["particles"], f"{path}.particles", integer=True)
-        if n < 2:
-            raise ConfigError(f"{path}.particles: a rigid body needs at least 2 particles, got {n}")
+        n = read("particles")
         if "centre" not in t:
             raise ConfigError(f"{path}.centre: missing; the clast's centre [x, y] in metres")
-        return Body(mat, particles=n, centre=_point(t["centre"], f"{path}.centre"))
-    mask = t["mask"]
-    if not isinstance(mask, list) or not mask or not all(isinstance(r, str) for r in mask):
-        raise ConfigError(f"{path}.mask: expected a list of strings of '#' and '.'")
+        return Body(mat, particles=n, centre=read("centre"))
+    mask = read("mask")
     if "origin" not in t:
         raise ConfigError(f"{path}.origin: missing; the bottom-left cell's centre [x, y]")
-    return Body(mat, mask=tuple(mask), origin=_point(t["origin"], f"{path}.origin"))
+    return Body(mat, mask=mask, origin=read("origin"))
+
+
+def _bodies(value, path, materials):
+    return tuple(_body(t, f"{path}[{k}]", materials) for k, t in enumerate(_list_of_tables(value, path)))
+
+
+@dataclass(frozen=True)
+class Clasts:
+    """[[fills.clasts]]: ``count`` compact clasts of ``particles`` particles each, of ``material``."""
+    particles: int = key(check=CLAST_SIZE, unit="-", doc="particles per clast")
+    count: int = key(check=number(integer=True, minimum=1), unit="-", doc="how many such clasts")
+    material: str = key(check=MATERIAL, unit="-", doc="what the clasts are made of",
+                        absent="the fill's material")
+
+
+def _clast(c, path, materials, material):
+    _check_keys(c, _names(Clasts), path)
+    for name in ("particles", "count"):
+        if name not in c:
+            raise ConfigError(f"{path}.{name}: missing (particles per clast, number of clasts)")
+    read = _reader(Clasts, c, path)
+    n, count = read("particles"), read("count")
+    mat = c.get("material", material)
+    if mat is None:
+        raise ConfigError(f"{path}.material: missing (the fill has no material to inherit); one of "
+                          f"{', '.join(materials)}")
+    return Clasts(n, count, MATERIAL(mat, f"{path}.material", materials=materials))
+
+
+def _clasts(value, path, materials, material):
+    return tuple(_clast(c, f"{path}[{k}]", materials, material)
+                 for k, c in enumerate(_list_of_tables(value, path)))
+
+
+@dataclass(frozen=True)
+class Fill:
+    """[[fills]]: a pile of ``solid_particles`` solid particles in ``region``, filled from the
+    lowest lattice sites up (so its top is flat): the clasts first, spread evenly through the pile,
+    then sediment fluid of ``material`` in the sites between them. Without a material the clasts
+    are stacked from the bottom up and the gaps between them stay empty."""
+    region: Region = region_field()
+    solid_particles: int = key(check=number(integer=True, minimum=1), unit="-",
+                               doc="solid particles in the pile, clasts and sediment fluid together")
+    clasts: tuple = key((), check=Check(_clasts, "array of tables", keys=table_keys(Clasts)), unit="-",
+                        doc="the clasts in the pile; with a material they hold at most "
+                            "solid_particles, without one exactly")
+    material: str = key(None, check=MATERIAL, unit="-",
+                        doc="the sediment fluid between the clasts, and the clasts' own unless "
+                            "they name theirs", absent="none: the gaps stay empty")
 
 
 def _fill(t, path, materials):
-    _check_keys(t, ("box", "polygon", "solid_particles", "clasts", "material"), path)
+    _check_keys(t, _names(Fill), path)
     if "solid_particles" not in t:
         raise ConfigError(f"{path}.solid_particles: missing; how many solid particles the pile holds")
-    total = _number(t["solid_particles"], f"{path}.solid_particles", integer=True, minimum=1)
-    material = None
-    if "material" in t:
-        material = _string(t["material"], f"{path}.material", tuple(materials))
-    clasts = []
-    for k, c in enumerate(_list_of_tables(t.get("clasts", []), f"{path}.clasts")):
-        cp = f"{path}.clasts[{k}]"
-        _check_keys(c, ("particles", "count", "material"), cp)
-        for key in ("particles", "count"):
-            if key not in c:
-                raise ConfigError(f"{cp}.{key}: missing (particles per clast, number of clasts)")
-        n = _number(c["particles"], f"{cp}.particles", integer=True)
-        if n < 2:
-            raise ConfigError(f"{cp}.particles: a rigid body needs at least 2 particles, got {n}")
-        count = _number(c["count"], f"{cp}.count", integer=True, minimum=1)
-        mat = c.get("material", material)
-        if mat is None:
-            raise ConfigError(f"{cp}.material: missing (the fill has no material to inherit); one of "
-                              f"{', '.join(materials)}")
-        clasts.append(Clasts(n, count, _string(mat, f"{cp}.material", tuple(materials))))
+    read = _reader(Fill, t, path)
+    total = read("solid_particles")
+    material = read("material", materials=materials)
+    clasts = read("clasts", materials=materials, material=material)
     in_clasts = sum(c.particles * c.count for c in clasts)
     if in_clasts > total or (material is None and in_clasts != total):
         raise ConfigError(f"{path}.solid_particles: {total}, but the clasts hold {in_clasts}; with a "
                           f"fill material the clasts may hold at most solid_particles, without one exactly")
-    return Fill(_region(t, path), total, tuple(clasts), material)
+    return Fill(_region(t, path), total, clasts, material)
+
+
+def _fills(value, path, materials):
+    return tuple(_fill(t, f"{path}[{k}]", materials) for k, t in enumerate(_list_of_tables(value, path)))
+
+
+@dataclass(frozen=True)
+class PackingConfig:
+    """[packing]: the pre-computation that lets a fill settle behind its gates before t = 0
+    (SPEC 7)."""
+    # A choice: the landslide piles settle in 0.7-1.7 s (packing.settle_time_s in a run's
+    # summary.json), and a seeded pile of the cobble mixture reaches 2 s still at 0.037 m/s.
+    max_time: float = key(2.0, check=number(positive=True), unit="s",
+                          doc="the settling stops here, at rest or not")
+    rest_speed: float = key(0.02, check=number(positive=True), unit="m/s",
+                            doc="settled once the fill's RMS speed is below this")
+    # A choice: a pile starts at rest, so without it the settling would stop at the first step.
+    min_time: float = key(0.2, check=number(minimum=0.0), unit="s",
+                          doc="never settled before this, so the pile has time to start moving; "
+                              "<= max_time")
+    # A landslide's wave depends on how its pile fell, so a few seeds give the spread of an outcome.
+    seed: int = key(0, check=number(integer=True, minimum=0), unit="-",
+                    doc="0: the fill settles as drawn; N > 0: another realisation of the same pile, "
+                        "the fill displaced by a tiny seeded offset before it settles "
+                        "(packing.jittered_fill)")
+    # A square lattice is no equilibrium of the discrete pressure forces at a free surface: from it,
+    # still water's top rows slip sideways by up to 2.5 l0 in its first 1.5 s and then stay
+    # (scenes/still_water.toml).
+    fluid_time: float = key(0.0, check=number(minimum=0.0), unit="s",
+                            doc="> 0: the [[fluids]] blocks take part in the packing run for at least "
+                                "this long and start from where they came to rest; 0: they start "
+                                "from the lattice. <= max_time, and 0 in a scene with [[bodies]]")
+    # The fast and balanced presets set "balanced", so they start from one pile and differ only by
+    # their numerics: a landslide's first crest moves by 15 % and more with how its pile fell
+    # (README, The landslide).
+    preset: str = key(None, check=choice(PRESETS), unit="-",
+                      doc="the preset (see Presets) whose knobs the packing runs with",
+                      absent="none: the run's own knobs")
 
 
 def _packing(table, path="packing"):
-    pos = lambda v, p: _number(v, p, positive=True)  # noqa: E731
-    cfg = _dataclass_table(PackingConfig, table, path, {"max_time": pos, "rest_speed": pos,
-                                                        "min_time": lambda v, p: _number(v, p, minimum=0.0),
-                                                        "seed": lambda v, p: _number(v, p, minimum=0, integer=True),
-                                                        "fluid_time": lambda v, p: _number(v, p, minimum=0.0),
-                                                        "preset": lambda v, p: _string(v, p, tuple(PRESETS))})
-    for key in ("min_time", "fluid_time"):
-        if getattr(cfg, key) > cfg.max_time:
-            raise ConfigError(f"{path}.{key}: must be <= max_time ({cfg.max_time}); got {getattr(cfg, key)}")
+    cfg = _dataclass_table(PackingConfig, table, path)
+    for name in ("min_time", "fluid_time"):
+        if getattr(cfg, name) > cfg.max_time:
+            raise ConfigError(f"{path}.{name}: must be <= max_time ({cfg.max_time}); got {getattr(cfg, name)}")
     return cfg
 
 
-def _dem(table, path="dem"):
-    nonneg = lambda v, p: _number(v, p, minimum=0.0)  # noqa: E731
-    return _dataclass_table(DEMConfig, table, path, {
-        "k_n": lambda v, p: _number(v, p, positive=True), "k_s": nonneg,
-        "eta_n": nonneg, "eta_s": nonneg, "mu_f": nonneg,
-        "substeps": lambda v, p: _number(v, p, integer=True, minimum=1, maximum=100000),
-        "cohesion": _boolean, "sediment_contacts": _boolean})
+@dataclass(frozen=True)
+class DEMConfig:
+    """[dem]: the contacts between solid particles."""
+    k_n: float = key(1.0e6, check=number(positive=True), unit="N/m", doc="normal spring (the paper's)")
+    k_s: float = key(1.0e5, check=number(minimum=0.0), unit="N/m",
+                     doc="tangential spring (the paper's)")
+    eta_n: float = key(None, check=number(minimum=0.0), unit="N s/m", doc="normal dashpot",
+                       absent="dem.ETA_N, calibrated on the paper's drop test (dem.py)")
+    eta_s: float = key(None, check=number(minimum=0.0), unit="N s/m", doc="tangential dashpot",
+                       absent="dem.ETA_S, dem.ETA_N k_s / k_n (the paper's ratio; dem.py)")
+    # The paper is silent; a common value for gravel.
+    mu_f: float = key(0.5, check=number(minimum=0.0), unit="-", doc="Coulomb friction coefficient")
+    substeps: int = key(100, check=number(integer=True, minimum=1, maximum=100000), unit="-",
+                        doc="DEM steps per MPS step (the paper's: dt_DEM = dt_MPS / 100)")
+    cohesion: bool = key(False, check=BOOLEAN, unit="-",
+                         doc="bonds between touching particles (the paper's eq. 17; off in its runs)")
+    sediment_contacts: bool = key(False, check=BOOLEAN, unit="-",
+                                  doc="sediment fluid is a DEM partner too (the uniform DEM-MPS "
+                                      "of 2003)")
+
+
+# ----------------------------------------------------------------------------- outputs
+
+@dataclass(frozen=True)
+class FrontOutput:
+    """[output.front]: the dam break's surge front against Martin & Moyce."""
+    origin: float = key(0.0, check=number(), unit="m", doc="x of the back wall's face")
+    column_width: float = key(0.25, check=number(positive=True), unit="m",
+                              doc="the water column's width, a of Martin & Moyce")
+
+
+def _x_range(value, path):
+    a, b = _point(value, path)
+    if b <= a:
+        raise ConfigError(f"{path}: expected [x_min, x_max] with x_max > x_min")
+    return (a, b)
+
+
+@dataclass(frozen=True)
+class BottomPressureOutput:
+    """[output.bottom_pressure]: the pressure on the tank's bottom against rho g h."""
+    x: tuple = key((0.0, 1.0), check=Check(_x_range, "[x_min, x_max]", "x_max > x_min"), unit="m",
+                   doc="x range of the bottom wall particles averaged")
+    depth: float = key(0.3, check=number(positive=True), unit="m",
+                       doc="still-water depth h of rho g h")
+
+
+@dataclass(frozen=True)
+class ReboundOutput:
+    """[output.rebounds]: a body's bounces and their restitution."""
+    body: int = key(0, check=number(integer=True, minimum=0), unit="-",
+                    doc="which of the [[bodies]] to measure (from 0)")
+
+
+@dataclass(frozen=True)
+class GaugeOutput:
+    """[output.gauges]: wave gauges, the surface elevation eta over time."""
+    x: tuple = key(check=Check(_number_list, "array of floats", "non-empty"), unit="m",
+                   doc="gauge positions")
+    level: float = key(check=number(), unit="m", doc="still-water level: eta = surface - level")
+    # 4 l0 at the default l0: a half-width of 2 l0, a multiple of the lattice spacing, over which
+    # the gauge's tent kernel sums to exactly 1 (diagnostics.py).
+    width: float = key(0.04, check=number(positive=True), unit="m",
+                       doc="the water column a gauge averages over")
+
+
+@dataclass(frozen=True)
+class SlideOutput:
+    """[output.slide]: the slide's front and how much of it has entered the water."""
+    level: float = key(check=number(), unit="m",
+                       doc="still-water level: a solid particle below it has entered the water")
+    slope: float = key(check=number(positive=True, maximum=89.0), unit="degrees",
+                       doc="slope angle of the bed the slide runs down, toe at x = 0, y = 0")
+
+
+def _times(value, path):
+    return tuple(sorted(_number_list(value, path, minimum=0.0)))
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """[output]: what a run records besides its particles."""
+    # A choice, not calibrated: 100 samples per simulated second.
+    interval: float = key(0.01, check=number(positive=True), unit="s", doc="time between recorded samples")
+    front: FrontOutput = key(None, check=table(FrontOutput), unit="-", doc="record the surge front",
+                             absent="none: not recorded")
+    bottom_pressure: BottomPressureOutput = key(None, check=table(BottomPressureOutput), unit="-",
+                                                doc="record the bottom pressure", absent="none: not recorded")
+    rebounds: ReboundOutput = key(None, check=table(ReboundOutput), unit="-",
+                                  doc="record a body's bounces", absent="none: not recorded")
+    gauges: GaugeOutput = key(None, check=table(GaugeOutput), unit="-", doc="record wave gauges",
+                              absent="none: not recorded")
+    slide: SlideOutput = key(None, check=table(SlideOutput), unit="-", doc="record the slide",
+                             absent="none: not recorded")
+    snapshots: tuple = key((), check=Check(_times, "array of floats", ">= 0, non-empty"), unit="s",
+                           doc="times at which a PNG of the scene is written")
+    checkpoint_interval: float = key(None, check=number(positive=True), unit="s",
+                                     doc="simulated time between checkpoints", absent="none: no checkpoints")
+
+
+# ----------------------------------------------------------------------------- the scene
+
+@dataclass(frozen=True, kw_only=True)
+class SceneConfig:
+    """The scene file's top level."""
+    name: str = key(check=choice(), unit="-", doc="the scene's name: its output folder's")
+    description: str = key("", check=choice(), unit="-", doc="what the scene shows")
+    duration: float = key(check=number(positive=True), unit="s", doc="simulated time")
+    gravity: tuple = key((0.0, -9.81), check=POINT, unit="m/s^2", doc="gravity vector")
+    solver: SolverConfig = key(SolverConfig(), check=table(SolverConfig, _solver), unit="-",
+                               doc="the MPS numerics")
+    materials: dict = key(check=Check(_materials, "tables by name", keys=table_keys(Material)), unit="-",
+                          doc="the materials, one table each: [materials.water], [materials.sediment]")
+    walls: tuple = key(check=Check(_walls, "array of tables", keys=REGION_KEYS), unit="-",
+                       doc="wall regions, at least one: the tank is the box they span")
+    fluids: tuple = key((), check=Check(_fluids, "array of tables", keys=table_keys(FluidBlock)), unit="-",
+                        doc="fluid blocks")
+    output: OutputConfig = key(OutputConfig(), check=table(OutputConfig), unit="-", doc="what is recorded")
+    bodies: tuple = key((), check=Check(_bodies, "array of tables", keys=table_keys(Body)), unit="-",
+                        doc="rigid clasts")
+    dem: DEMConfig = key(DEMConfig(), check=table(DEMConfig), unit="-", doc="the DEM contacts")
+    gates: tuple = key((), check=REGIONS, unit="-",
+                       doc="wall regions that stand during packing and are removed at t = 0")
+    fills: tuple = key((), check=Check(_fills, "array of tables", keys=table_keys(Fill)), unit="-",
+                       doc="piles settled behind the gates before t = 0")
+    packing: PackingConfig = key(PackingConfig(), check=table(PackingConfig, _packing), unit="-",
+                                 doc="how the fills settle")
+    source: str = field(default="", metadata={"not_a_key": "the file the scene was read from"})
+    preset: str = key(None, check=choice(PRESETS), unit="-",
+                      doc="a bundle of the accuracy knobs (see Presets); a knob the file sets wins",
+                      absent="none: the knobs' own defaults")
+
+    def with_solver(self, **changes):
+        return replace(self, solver=replace(self.solver, **changes))
+
+
+TOP_KEYS = _names(SceneConfig)
+# Read before the scene's own keys (read_scene_data), so not one of TOP_KEYS.
+BASE = Key("base", choice(), "-", "a scene file this one builds on, relative to it, without the "
+           ".toml: its tables are read first and this file's laid on them", MISSING, "none")
 
 
 def scene_from_dict(data, source=""):
     _check_keys(data, TOP_KEYS, "")
-    data = {"fluids": [], **data}
     if "preset" in data:
         data = with_preset(data, data["preset"])
-    for key in ("name", "duration", "materials", "walls"):
-        if key not in data:
-            raise ConfigError(f"{key}: missing; a scene needs name, duration, materials and walls")
-    name = _string(data["name"], "name")
-    description = _string(data.get("description", ""), "description")
-    duration = _number(data["duration"], "duration", positive=True)
-    gravity = _point(data.get("gravity", [0.0, -9.81]), "gravity")
-    solver = _solver(data.get("solver", {}))
-    materials = _materials(data["materials"])
-    walls = tuple(_region(t, f"walls[{k}]") for k, t in enumerate(_list_of_tables(data["walls"], "walls")))
-    if not walls:
-        raise ConfigError("walls: a scene needs at least one wall region")
-    fluids = []
-    for k, t in enumerate(_list_of_tables(data["fluids"], "fluids")):
-        path = f"fluids[{k}]"
-        _check_keys(t, ("material", "box", "polygon"), path)
-        if "material" not in t:
-            raise ConfigError(f"{path}.material: missing; one of {', '.join(materials)}")
-        mat = _string(t["material"], f"{path}.material", tuple(materials))
-        fluids.append(FluidBlock(mat, _region(t, path)))
-    output = _output(data.get("output", {}))
-    bodies = tuple(_body(t, f"bodies[{k}]", materials)
-                   for k, t in enumerate(_list_of_tables(data.get("bodies", []), "bodies")))
-    dem = _dem(data.get("dem", {}))
-    gates = tuple(_region(t, f"gates[{k}]") for k, t in enumerate(_list_of_tables(data.get("gates", []), "gates")))
-    fills = tuple(_fill(t, f"fills[{k}]", materials)
-                  for k, t in enumerate(_list_of_tables(data.get("fills", []), "fills")))
-    packing = _packing(data.get("packing", {}))
-    if packing.fluid_time > 0 and bodies:
+    required = _required(SceneConfig)
+    for name in required:
+        if name not in data:
+            raise ConfigError(f"{name}: missing; a scene needs {', '.join(required[:-1])} and {required[-1]}")
+    read = _reader(SceneConfig, data, "")
+    values = {name: read(name) for name in ("name", "description", "duration", "gravity", "solver",
+                                            "materials", "walls")}
+    in_materials = partial(read, materials=values["materials"])
+    values.update(fluids=in_materials("fluids"), output=read("output"), bodies=in_materials("bodies"),
+                  dem=read("dem"), gates=read("gates"), fills=in_materials("fills"), packing=read("packing"))
+    scene = SceneConfig(**values, source=source, preset=read("preset"))
+    if scene.packing.fluid_time > 0 and scene.bodies:
         # a free body would move in the settling water and then be put back where it was drawn
-        raise ConfigError(f"packing.fluid_time: must be 0 in a scene with [[bodies]] ({len(bodies)} here); "
-                          f"got {packing.fluid_time}")
-    scene = SceneConfig(name, description, duration, gravity, solver, materials, walls,
-                        tuple(fluids), output, bodies, dem, gates, fills, packing, source, data.get("preset"))
+        raise ConfigError(f"packing.fluid_time: must be 0 in a scene with [[bodies]] ({len(scene.bodies)} "
+                          f"here); got {scene.packing.fluid_time}")
     _check_geometry(scene)
     check_run_size(scene)
-    if output.rebounds is not None and output.rebounds.body >= len(bodies):
-        raise ConfigError(f"output.rebounds.body: the scene has {len(bodies)} bodies, "
-                          f"got {output.rebounds.body}")
+    if scene.output.rebounds is not None and scene.output.rebounds.body >= len(scene.bodies):
+        raise ConfigError(f"output.rebounds.body: the scene has {len(scene.bodies)} bodies, "
+                          f"got {scene.output.rebounds.body}")
     return scene
 
 
