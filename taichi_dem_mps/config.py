@@ -297,16 +297,16 @@ REGIONS = Check(_regions, "array of tables", keys=REGION_KEYS)
 # ``--preset``; a knob the scene file sets beside its preset, or the command line sets beside
 # ``--preset``, wins over the bundle. Each bundle names its pressure source, so a packing that
 # runs with a preset's knobs (PackingConfig.preset) keeps it whatever source the run is given.
-# The figures below are measured by `python -m taichi_dem_mps.bench presets` unless they say where.
 PRESETS = {
     # The paper's settings (its section 2(5)): dt_MPS = 5e-5 s, 100 DEM substeps (dt_DEM = 5e-7 s),
     # Koshizuka & Oka's operators (minimum-pressure gradient, radii 2.1 and 3.1 l0, relaxation 0.2).
     # Faithful, not the most accurate here: the gradient and, at this step, the density source
-    # (solver.short_step_warning) stir the landslide tank's water, eta RMS 6.1-8.7 mm at the gauge
-    # before any wave against 0.3-0.7 mm for balanced. It settles its own pile, with these knobs:
-    # from the pile the balanced knobs settle, the relaxed source at this step threw sediment out
-    # at 72-6300 m/s in its first two steps (the likely cause, unconfirmed: the pile's spacings,
-    # settled at re_n 3.1, read at 2.1).
+    # (solver.short_step_warning) stir the landslide tank's water before any wave arrives (eta RMS
+    # at the gauge 6.1-8.7 mm against 0.3-0.7 mm for balanced: python -m taichi_dem_mps.bench
+    # presets). It settles its own pile, with these knobs: from the pile the balanced knobs settle,
+    # the relaxed source at this step throws sediment out at up to 6300 m/s in its first two steps
+    # (a landslide with --preset paper and packing.preset = "balanced"); the likely cause, not
+    # confirmed, is the pile's spacings, settled at re_n 3.1 and read at 2.1.
     "paper": {"solver": {"dt": 5e-5, "courant": 0.0, "pressure_gradient": "minimum", "re_number_density": 2.1,
                          "re_laplacian": 3.1, "relaxation": 0.2, "pressure_tolerance": 1e-4,
                          "pressure_source": "density"},
@@ -320,11 +320,11 @@ PRESETS = {
                             "pressure_tolerance": 1e-4, "pressure_source": "density"},
                  "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
     # A longer step and a looser solve: dt = 1.5 ms, the longest step tried that runs the four
-    # landslides through (at 2 ms a splash particle left the tank of sediment_fluid_cobbles at
-    # 6.8 m/s); 40 substeps (dem.suggest_substeps: 39 for 30 DEM steps per contact time); CG to
-    # 1e-3. Relaxation 0.3: a longer step leaves still water's bottom pressure further below
-    # rho g h and a larger relaxation lifts it back (scenes/still_water.toml over 2-3 s, at 1.5 ms:
-    # -2.95 % at 0.1, -2.35 % at 0.2; -2.2 % for balanced).
+    # landslides through (at 2 ms a splash particle leaves the tank of sediment_fluid_cobbles at
+    # 6.8 m/s: --preset fast --dt 2e-3); 40 substeps (dem.suggest_substeps: 39 for 30 DEM steps per
+    # contact time); CG to 1e-3. Relaxation 0.3: a longer step leaves still water's bottom pressure
+    # further below rho g h and a larger relaxation lifts it back (scenes/still_water.toml over
+    # 2-3 s, at 1.5 ms: -2.95 % at 0.1, -2.35 % at 0.2; -2.2 % for balanced).
     "fast": {"solver": {"dt": 1.5e-3, "courant": 0.0, "pressure_gradient": "constraint",
                         "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
                         "pressure_tolerance": 1e-3, "pressure_source": "density"},
@@ -686,7 +686,7 @@ class BottomPressureOutput:
 class ReboundOutput:
     """[output.rebounds]: a body's bounces and their restitution."""
     body: int = key(0, check=number(integer=True, minimum=0), unit="-",
-                    doc="which of the [[bodies]] to measure (from 0)")
+                    doc="which of the [[bodies]] to measure, counted from 0; < their number")
 
 
 @dataclass(frozen=True)
@@ -719,10 +719,10 @@ class OutputConfig:
     """[output]: what a run records besides its particles."""
     # A choice, not calibrated: 100 samples per simulated second.
     interval: float = key(0.01, check=number(positive=True), unit="s", doc="time between recorded samples")
-    front: FrontOutput = key(None, check=table(FrontOutput), unit="-", doc="record the surge front",
+    front: FrontOutput = key(None, check=table(FrontOutput), unit="-", doc="record the surge front against Martin & Moyce",
                              absent="none: not recorded")
     bottom_pressure: BottomPressureOutput = key(None, check=table(BottomPressureOutput), unit="-",
-                                                doc="record the bottom pressure", absent="none: not recorded")
+                                                doc="record the bottom pressure against rho g h", absent="none: not recorded")
     rebounds: ReboundOutput = key(None, check=table(ReboundOutput), unit="-",
                                   doc="record a body's bounces", absent="none: not recorded")
     gauges: GaugeOutput = key(None, check=table(GaugeOutput), unit="-", doc="record wave gauges",

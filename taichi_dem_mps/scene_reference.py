@@ -33,7 +33,7 @@ class Table:
     @property
     def header(self):
         if not self.path:
-            return "top level"
+            return "Top level"
         dotted = ".".join(str(step) for step in self.path if step != ITEM)
         return f"[[{dotted}]]" if self.path[-1] == ITEM else f"[{dotted}]"
 
@@ -56,7 +56,7 @@ def toml(value):
         return "[" + ", ".join(map(toml, value)) + "]"
     if is_dataclass(value):
         return "its defaults"
-    return repr(value)
+    return "none" if value is None else repr(value)
 
 
 def default_cell(key):
@@ -69,6 +69,10 @@ def cell(text):
     return str(text).replace("|", "\\|")
 
 
+def sentence(text):
+    return text[0].upper() + text[1:] + ("" if text.endswith(".") else ".")
+
+
 def key_row(key, path):
     kind = key.check.kind
     if key.check.keys:
@@ -78,7 +82,7 @@ def key_row(key, path):
 
 
 def table_section(table):
-    lines = [f"## {table.header}", "", table.doc, "",
+    lines = [f"## {table.header}", "", sentence(table.doc), "",
              markdown_row(("key", "type", "default", "unit", "allowed", "meaning")),
              markdown_row(["---"] * 6)]
     return lines + [key_row(key, table.path) for key in table.keys] + [""]
