@@ -348,6 +348,7 @@ class SolverConfig:
                     doc="particle spacing: the lattice the scene is filled on (the paper's value)")
     dt: float = key(1e-3, check=number(positive=True), unit="s",
                     doc="time step, or its cap when courant > 0 (the balanced preset's step)")
+    # 0: a fixed step, as in the paper's runs.
     courant: float = key(0.0, check=number(minimum=0.0, maximum=1.0), unit="-",
                          doc="if > 0, dt = courant * l0 / u_max, capped by dt; 0: a fixed step")
     # A choice: a particle moves by at most half a spacing in a step, and a closing pair by half
@@ -601,6 +602,7 @@ class PackingConfig:
     # summary.json), and a seeded pile of the cobble mixture reaches 2 s still at 0.037 m/s.
     max_time: float = key(2.0, check=number(positive=True), unit="s",
                           doc="the settling stops here, at rest or not")
+    # A choice, not calibrated; the landslide scenes state it (scenes/common/landslide_tank.toml).
     rest_speed: float = key(0.02, check=number(positive=True), unit="m/s",
                             doc="settled once the fill's RMS speed is below this")
     # A choice: a pile starts at rest, so without it the settling would stop at the first step.
@@ -660,7 +662,8 @@ class DEMConfig:
 
 @dataclass(frozen=True)
 class FrontOutput:
-    """[output.front]: the dam break's surge front against Martin & Moyce."""
+    """[output.front]: the dam break's surge front against Martin & Moyce. The defaults are the
+    shipped dam break's (scenes/dam_break.toml)."""
     origin: float = key(0.0, check=number(), unit="m", doc="x of the back wall's face")
     column_width: float = key(0.25, check=number(positive=True), unit="m",
                               doc="the water column's width, a of Martin & Moyce")
@@ -675,7 +678,9 @@ def _x_range(value, path):
 
 @dataclass(frozen=True)
 class BottomPressureOutput:
-    """[output.bottom_pressure]: the pressure on the tank's bottom against rho g h."""
+    """[output.bottom_pressure]: the pressure on the tank's bottom against rho g h. The defaults
+    are a choice: the floor of a 1 m tank (scenes/dam_break.toml's) under water 0.3 m deep
+    (scenes/still_water.toml's)."""
     x: tuple = key((0.0, 1.0), check=Check(_x_range, "[x_min, x_max]", "x_max > x_min"), unit="m",
                    doc="x range of the bottom wall particles averaged")
     depth: float = key(0.3, check=number(positive=True), unit="m",
@@ -706,6 +711,7 @@ class SlideOutput:
     """[output.slide]: the slide's front and how much of it has entered the water."""
     level: float = key(check=number(), unit="m",
                        doc="still-water level: a solid particle below it has entered the water")
+    # Below 90 degrees, where the bed would be a wall.
     slope: float = key(check=number(positive=True, maximum=89.0), unit="degrees",
                        doc="slope angle of the bed the slide runs down, toe at x = 0, y = 0")
 
