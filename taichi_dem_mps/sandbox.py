@@ -11,6 +11,7 @@ them the sandbox says how to get them and exits with status 4.
 """
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import socket
@@ -40,6 +41,12 @@ EXIT_NO_WINDOW = 4
 COBBLE = 12  # particles in a dropped cobble (the paper's)
 GRAVEL = 4  # particles in a dropped gravel clast
 WINDOW_SIZE = (1280, 800)
+# Top left, so the window fits a 1280 x 1024 screen (xvfb-run's default); GGUI's own default
+# position, (100, 100), would put its right edge off such a screen.
+WINDOW_POS = (0, 0)
+# imgui (inside GGUI) saves its panels' layout to this file in the working directory when the
+# window closes, and Taichi 1.7.4 offers no setting to name another file or none.
+IMGUI_INI = "imgui.ini"
 # Window regions in GGUI coordinates ([0, 1]^2, y up): the tank, the gauge trace below it, and
 # on the right the controls, the scene list and the keys, top to bottom (imgui windows take
 # (left, top, width, height) measured from the top).
@@ -503,7 +510,27 @@ def run(app, script=None):
                 break
         app.frame()
         window.show()
-    window.destroy()
+
+
+@contextlib.contextmanager
+def imgui_ini_as_found():
+    """Leave the working directory's imgui.ini as it was before the window opened: removed if
+    there was none, else its old content put back (the sandbox always sets its panels'
+    places itself, so nothing it saves is wanted)."""
+    path = os.path.abspath(IMGUI_INI)
+    before = None
+    if os.path.exists(path):
+        with open(path, "rb") as fh:
+            before = fh.read()
+    try:
+        yield
+    finally:
+        if before is None:
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(path)
+        else:
+            with open(path, "wb") as fh:
+                fh.write(before)
 
 
 def parse_args(argv):
@@ -530,11 +557,15 @@ def main(argv=None):
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     runtime.init("cpu", precision, args.threads)
-    # a script runs frames as fast as they come; a person gets the display's pace
-    window = ti.ui.Window("taichi-dem-mps sandbox", WINDOW_SIZE, vsync=args.script is None,
-                          fps_limit=1000 if args.script else 60)
-    app = Sandbox(window, args.scene, precision, args.steps_per_frame, args.threads)
-    run(app, load_script(args.script)(app) if args.script else None)
+    with imgui_ini_as_found():
+        # a script runs frames as fast as they come; a person gets the display's pace
+        window = ti.ui.Window("taichi-dem-mps sandbox", WINDOW_SIZE, vsync=args.script is None,
+                              fps_limit=1000 if args.script else 60, pos=WINDOW_POS)
+        try:
+            app = Sandbox(window, args.scene, precision, args.steps_per_frame, args.threads)
+            run(app, load_script(args.script)(app) if args.script else None)
+        finally:
+            window.destroy()  # imgui writes its file here, inside imgui_ini_as_found
     return 0
 
 

@@ -65,6 +65,7 @@ def run(display, tmp_path_factory):
     result = sandbox("dam_break", "--script", str(DRIVER), cwd=out,
                      env={**env_without_display(), "DISPLAY": display, "SANDBOX_OUT": str(out)})
     assert result.returncode == 0, result.stderr[-3000:]
+    assert not (out / "imgui.ini").exists(), "the sandbox left imgui's imgui.ini in its working directory"
     return json.loads((out / "record.json").read_text()), out / "screenshot.png"
 
 
