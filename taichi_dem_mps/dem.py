@@ -64,8 +64,8 @@ K_S = 1.0e5  # N/m
 # 12-particle cluster of specific gravity 2.65 dropped in air onto a wall of MPS solid particles
 # rebounds with e = 0.76. It lands on its two bottom members, so each contact carries 6 m
 # (m = 0.265 kg/m): zeta = -ln e / sqrt(pi^2 + ln^2 e) = 0.087 at eta = 2 zeta sqrt(6 m k_n) = 219
-# Ns/m. Measured with the full solver (dt = 1 ms, 100 substeps, drop from 0.1 m): e per bounce
-# 0.760 0.765 0.767 0.765 0.763 at ETA_N = 220 (0.874 at the single-particle value 89.6, 0.735 at 250).
+# Ns/m. With the full solver (dt = 1 ms, 100 substeps, drop from 0.1 m) each bounce reads
+# e = 0.76-0.77 at ETA_N = 220 (tests/test_drop_test.py).
 # A single particle on a wall at this dashpot has zeta = 0.21 (e = 0.51): the restitution of a
 # linear contact depends on the mass per contact, so small clasts rebound less.
 RESTITUTION_TARGET = 0.76
@@ -78,9 +78,9 @@ COHESION_BREAK = 0.1  # eq. 17: bonds break past 0.1 of the mean diameter
 POINTS_PER_CONTACT = 30  # DEM steps per contact time: see suggest_substeps
 # On the CPU all substeps run in one serial kernel below this many DEM particles, else each
 # substep is two parallel kernels (and always on a GPU, where one thread would be hopeless).
-# Measured on 2 CPU threads: one kernel wins at every size tried, 300 to 40,000 DEM particles
-# (a kernel launch costs ~25 us here and the parallel loops gained nothing at 2 threads); the
-# bound stands where it was last measured to hold.
+# On 2 CPU threads one kernel wins at every size from 300 to 40,000 DEM particles: a kernel
+# launch costs ~25 us, and the parallel loops gain nothing at 2 threads. The bound is the
+# largest size tried.
 SINGLE_KERNEL_BELOW = 40_000
 
 
@@ -132,11 +132,11 @@ def stable_substep(k, eta, m_eff):
 def suggest_substeps(dt_mps, k_n, eta_n, m_eff, points_per_contact=POINTS_PER_CONTACT):
     """Substeps per MPS step so that a contact spans ``points_per_contact`` DEM steps.
 
-    Use the smallest effective mass in the scene (two single particles: m/2). Measured with this
-    module (grain on a wall, worst over impact phases): restitution within 1.3 % at 20 steps per
-    contact, 0.8 % at 30, 0.6 % at 50, 0.2 % at 100; the contact time is resolved to one DEM step
-    (3 % at 30). 30 also sits ~19x below the single-contact stability limit, which leaves room for
-    a particle squeezed by several contacts at once (their stiffnesses add up).
+    Use the smallest effective mass in the scene (two single particles: m/2). At 30 steps per
+    contact the restitution of a grain bouncing on a wall is within 0.8 % of the exact contact's
+    (worst over impact phases), and the contact time is resolved to one DEM step. 30 also sits
+    ~19x below the single-contact stability limit, which leaves room for a particle squeezed by
+    several contacts at once (their stiffnesses add up).
     """
     _, tc = restitution_and_contact_time(k_n, eta_n, m_eff)
     return max(1, int(math.ceil(dt_mps * points_per_contact / tc)))

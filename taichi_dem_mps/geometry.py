@@ -171,13 +171,13 @@ def build_layout(scene, packing=False):
 
 def spatial_order(x, l0):
     """Particle order: the even lattice columns left to right, then the odd ones, each column
-    bottom to top. Taichi's CPU loops hand each thread one contiguous slice of the index range,
-    so with the kinds stored in blocks (fluid, then walls and dummies) one of two threads got the
-    cheap wall rows; in this order each half of the range spans the whole tank (measured at
-    cbb3766: 2 threads 1.1x faster than 1 before, 1.36x after; left-to-right columns 1.23x; the
-    SSOR sweeps take 6 % more iterations). Rerun later, cbb3766 gave 1.15x: on this VM a kernel
-    after idle threads runs at one thread's speed (README *Method*). Depends only on position, so
-    the fill particles keep the same order in the packing's layout and the run's."""
+    bottom to top. Taichi's CPU loops hand each thread one contiguous slice of the index range:
+    with the kinds stored in blocks (fluid, then walls and dummies) one thread would get the cheap
+    wall rows, and with the columns in plain order one side of the tank. In this order each half
+    of the range spans the whole tank, at the price of a few more SSOR iterations, whose sweeps
+    follow the index order (what a second core gains on this host: docs/performance.md). Depends
+    only on position, so the fill particles keep the same order in the packing's layout and the
+    run's."""
     column = np.round(x[:, 0] / l0).astype(np.int64)
     return np.lexsort((x[:, 1], column, column % 2))
 

@@ -122,10 +122,10 @@ class MPSStages:
         self.pair_inv_r = ti.field(particles.real, shape)
         # 1 where every moving particle in i's list has i's viscosity (set with the pair geometry,
         # read by the next step's explicit stage, which uses the same list): the pair viscosity is
-        # then mu_i throughout and the neighbours' materials need not be read, which was 35 % of
-        # that stage (sediment_fluid, fast preset: 1.07 -> 0.70 ms a step, the number density
-        # 0.45 -> 0.57). 0, the full pair viscosity, until the first number density and after a
-        # list is rebuilt between steps (lists_rebuilt).
+        # then mu_i throughout and the neighbours' materials need not be read, about a third of
+        # that stage's time where every pair is of one material (sediment_fluid, fast preset).
+        # 0, the full pair viscosity, until the first number density and after a list is rebuilt
+        # between steps (lists_rebuilt).
         self.uniform_viscosity = ti.field(ti.i32, particles.n_particles)
 
     def lists_rebuilt(self):

@@ -19,10 +19,9 @@ import taichi as ti
 from .failures import SimulationFailure
 from .particles import DIM, REMOVED, takes_pressure
 
-# Cells per list radius. At 1 (3 x 3 cells of 3.1 l0) a particle tests ~86 candidates for its ~29
-# neighbours, at 2 (5 x 5 cells) ~60. Measured on sediment_fluid at the fast preset, 1 thread,
-# 800 steps: 0.97 s at 2 against 1.13 s at 1 and 0.95 s at 3 (1.52 s before the runs and the
-# sorted copy of the positions).
+# Cells per list radius: finer cells cut the candidates a particle tests for its ~29 neighbours
+# (~86 in 3 x 3 cells of 3.1 l0 at 1, ~60 in 5 x 5 at 2) but add cell runs to read; the search
+# is 14 % faster at 2 than at 1 and gains no more at 3 (sediment_fluid, fast preset, 1 thread).
 SPAN = 2
 
 

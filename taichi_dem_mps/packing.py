@@ -4,9 +4,10 @@ The packing run holds the fills with the gates standing as walls; the fluid bloc
 from their lattice, or, with ``packing.fluid_time`` > 0, settle in the packing run as well, for at
 least that long. It stops once the RMS speed of its moving particles is below
 ``packing.rest_speed`` (after at least ``packing.min_time``), or at ``packing.max_time``. The RMS,
-not the fastest particle: MPS particles keep a jitter of a few mm/s at rest (README, still water)
-that a maximum never loses. Its final positions and velocities replace those particles in the
-scene's own layout: every run starts from that settled state with the gates gone. The result is
+not the fastest particle: MPS particles keep a jitter of a few mm/s at rest (docs/validation.md,
+still water) that a maximum never loses. Its final positions and velocities replace those
+particles in the scene's own layout: every run starts from that settled state with the gates
+gone. The result is
 cached in a file keyed on everything that shapes it (the walls, gates, fills, fluid blocks,
 materials, solver and DEM settings, gravity, the packing settings and this package's source
 code), so a second run reuses it and a changed scene recomputes it.

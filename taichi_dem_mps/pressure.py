@@ -210,13 +210,13 @@ class PressureSolver:
 
     # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
     # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch per
-    # solve wins; being serial it can use Gauss-Seidel sweeps (a third of Jacobi's iterations on
-    # the dam break: 56 -> 19 at w = 1.6, 21 at 1.3, measured with scipy on a dumped system), and
-    # its sums are bit-reproducible whatever the thread count. Eisenstat's (1981) form: CG on the
-    # split system A^ = (D/w + L)^-1 A (D/w + U)^-1, whose product is one backward and one forward
-    # sweep (A = (D/w + L) + (D/w + U) + (1 - 2/w) D), so an iteration costs about one product
-    # with A instead of two. The warm start enters as the correction to the last pressure; the
-    # residual tested is the split system's, relative to (D/w + L)^-1 b.
+    # solve wins; being serial it can use Gauss-Seidel sweeps (about a third of Jacobi's
+    # iterations on the dam break's system), and its sums are bit-reproducible whatever the
+    # thread count. Eisenstat's (1981) form: CG on the split system A^ = (D/w + L)^-1 A
+    # (D/w + U)^-1, whose product is one backward and one forward sweep (A = (D/w + L) +
+    # (D/w + U) + (1 - 2/w) D), so an iteration costs about one product with A instead of two.
+    # The warm start enters as the correction to the last pressure; the residual tested is the
+    # split system's, relative to (D/w + L)^-1 b.
     @ti.kernel
     def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64) -> ti.types.vector(3, ti.f64):
         out = ti.Vector([0.0, 0.0, 0.0])

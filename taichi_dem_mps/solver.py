@@ -35,20 +35,10 @@ class BlowUp(SimulationFailure):
 
 
 # The density source corrects a particle by a share of l0 a step whatever the step is, so the
-# velocity of that correction, and the stirring of water that should rest, grows as l0/dt.
-# Still water settled as shipped (3 s at dt = 1 ms), then 0.3 s on the density source at dt,
-# balanced operators, one thread; RMS speed over the last 0.1 s (tests/test_still_water.py):
-#   l0/dt:        10 m/s   40 m/s        50 m/s         100 m/s      200 m/s
-#   l0 = 0.02 m                          0.008-0.012    0.22-0.24
-#   l0 = 0.01 m   0.0036   0.018-0.021   0.026-0.033    0.21-0.22    0.29-0.44
-#   l0 = 0.005 m                         0.026-0.032 *  0.20-0.26 (0.1 s only)
-# (* settled at 0.5 ms: a step k times shorter than the one the water settled at jolts it, by
-# 0.037, 0.078 and 0.15 m/s at 10 ms for k = 2.5, 5 and 10 at 50 m/s (0.071 at k = 5 for
-# l0 = 0.005 m), and the jolt decays; settled at 1 ms, l0 = 0.005 m reads 0.047-0.058 there.)
-# From the lattice the water hides it at 100 m/s (0.028-0.030 m/s at 0.5 s, l0 = 0.005-0.02 m)
-# and is stirred at 200 m/s (0.42 m/s) at all three spacings. One l0/dt, one outcome; the limit
-# is the largest ratio measured to hold (the mixed source there: 0.013 m/s decaying to 0.0064
-# at 200 m/s).
+# velocity of that correction, and the stirring of water that should rest, grows as l0/dt: one
+# l0/dt, one outcome, at every spacing tried (0.005-0.02 m). The limit is the largest ratio
+# measured to hold settled still water at rest; at twice it the water stirs to ~0.2 m/s RMS
+# within 0.3 s (tests/test_still_water.py; the measurements are in docs/validation.md).
 DENSITY_SOURCE_LARGEST_L0_OVER_DT = 50.0  # m/s
 
 
@@ -165,9 +155,9 @@ class Simulation:
 
     def pressure_in_one_kernel(self, arch):
         """On a CPU the serial SSOR solve wins at every size measured: 2.0x faster than the
-        parallel Jacobi kernels even at 24,192 particles on 2 cores (55 against 197 iterations;
-        python -m taichi_dem_mps.bench mps --l0 0.0025 --pressure-solver ...). A GPU needs the
-        parallel kernels."""
+        parallel Jacobi kernels even at 24,192 particles on 2 cores (python -m
+        taichi_dem_mps.bench mps --l0 0.0025 --pressure-solver ...). A GPU needs the parallel
+        kernels."""
         choice = self.scene.solver.pressure_solver
         if choice == "auto":
             return arch == "cpu"

@@ -44,8 +44,8 @@ SLIDE = [
     ("slide float32", "sediment_fluid_cobbles", {"solver": {"precision": "float32"}}),
 ]
 # The short-step pressure source (config.SolverConfig.pressure_source) at 0.1 ms, with the
-# relaxation that held still water there (README, Method): the dam break converges in dt on it,
-# 11.7 % at 0.1 ms and at 0.05 ms (README, Validation).
+# relaxation that held still water there: the dam break converges in dt on it (11.7 % front
+# error at 0.1 ms and at 0.05 ms; docs/validation.md).
 SHORT_STEP_SOLVER = {"dt": 1e-4, "pressure_source": "mixed", "relaxation": 0.01}
 FULL_EXTRA = [
     ("dam l0=0.005", "dam_break", {"solver": {"l0": 0.005}}),
@@ -241,12 +241,12 @@ TARGET_DURATION = 5.0  # s: the wall-time targets are for this; a shorter bench 
 # A second reference, for the bench only: the balanced operators at a quarter of its step. The
 # paper preset's Koshizuka gradient heats the tank's water (still_water.toml), so its gauge
 # carries that noise; this one has the other presets' operators. It is a finer run, not a
-# converged one: the relaxation acts per step, and the crest still moves with dt (README).
+# converged one: the relaxation acts per step, and the crest still moves with dt
+# (docs/performance.md).
 FINE = {"preset": "balanced", "solver": {"dt": 2.5e-4}}
 # A third, on request only (--presets ... mixed): the balanced operators on SHORT_STEP_SOLVER,
-# from the balanced pile. Over twelve landslide piles (four scenes, three piles) balanced read
-# +2.0 % +/- 3.2 % from its first crest, fast +3.0 % +/- 4.1 %, fine -4.0 % +/- 5.6 % (README,
-# Presets).
+# from the balanced pile, the reference nearest to converged in dt (balanced's first crest reads
+# 2 % above it on the mean of twelve landslide piles; docs/performance.md).
 MIXED = {"preset": "balanced", "solver": SHORT_STEP_SOLVER}
 REFERENCE_VARIANTS = {"fine": FINE, "mixed": MIXED}
 BENCH_VARIANTS = tuple(PRESETS) + ("fine",)  # what bench presets runs by default
