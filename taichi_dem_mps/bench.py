@@ -19,7 +19,7 @@ from pathlib import Path
 from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import SimulationFailure
-from .scene import REPO_RENDERS
+from .outputs import REPO_RENDERS
 from .solver import Simulation, StageProfile
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from .config import ConfigError
 from .failures import SimulationFailure
-from .scene import REPO_RENDERS
+from .outputs import REPO_RENDERS
 
 SCENES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
 

@@ -32,7 +32,7 @@ from .particles import BODY, REMOVED, SEDIMENT, WATER
 from .render import BACKGROUND, BODY_FILL_FACTOR, GAUGE_COLOR, draw_order, particle_colors
 from .packing import has_packing, packed_layout
 from .reserve import DropRefused, Reserve, drop_clast
-from .scene import CACHE_DIR
+from .outputs import CACHE_DIR
 from .solver import Simulation
 from .vulkan import INSTALL_HINT, vulkan_device_count
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import PRESETS, SCENES_DIR
-from .scene import CACHE_DIR
+from .outputs import CACHE_DIR
 
 # (label, scene, {table: {key: value}}); the landslide's first variant is its reference.
 DAM = [

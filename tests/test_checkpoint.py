@@ -15,6 +15,7 @@ import pytest
 from PIL import Image
 
 from conftest import scene_dict, write_scene
+from taichi_dem_mps import outputs
 from taichi_dem_mps import scene as cli
 from taichi_dem_mps.checkpoint import Checkpoint, describe, newest, save
 from taichi_dem_mps.config import load_scene
@@ -56,16 +57,16 @@ def test_sigterm_leaves_readable_outputs_and_resume_equals_the_uninterrupted_run
 
     proc = subprocess.Popen(cli_command(scene, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    partial = cli.partial_folder(out)
+    partial = outputs.partial_folder(out)
     deadline = time.monotonic() + 120
-    while newest(partial / cli.CHECKPOINTS) is None and proc.poll() is None and time.monotonic() < deadline:
+    while newest(partial / outputs.CHECKPOINTS) is None and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.02)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "interrupted by SIGTERM" in err and "--resume" in err and "Traceback" not in err
     assert not out.exists()
-    stopped_at = Checkpoint(newest(partial / cli.CHECKPOINTS)).t
+    stopped_at = Checkpoint(newest(partial / outputs.CHECKPOINTS)).t
     assert 0.05 <= stopped_at < 0.4
     for name in ("front", "energy"):
         rows = read_csv(partial / f"{name}.csv")
@@ -75,7 +76,7 @@ def test_sigterm_leaves_readable_outputs_and_resume_equals_the_uninterrupted_run
 
     proc = subprocess.run(cli_command(scene, out, "--resume"), capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    assert not partial.exists() and not (out / cli.CHECKPOINTS).exists()
+    assert not partial.exists() and not (out / outputs.CHECKPOINTS).exists()
     for name in ("front", "energy"):
         assert (out / f"{name}.csv").read_text() == (ref / f"{name}.csv").read_text(), name
     assert mp4_frames(out / "collapse.mp4") == mp4_frames(ref / "collapse.mp4")
@@ -134,7 +135,7 @@ def test_failure_reports_and_keeps_the_last_good_checkpoint(case, tmp_path, caps
     assert re.search(needle, err), err
     assert "last good checkpoint" in err and not out.exists()
 
-    saved = newest(cli.partial_folder(out) / cli.CHECKPOINTS)
+    saved = newest(outputs.partial_folder(out) / outputs.CHECKPOINTS)
     sim = Simulation(load_scene(path), threads=1)
     Checkpoint(saved).restore(sim)
     snap = sim.particles.snapshot()

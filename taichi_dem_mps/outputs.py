@@ -1,0 +1,111 @@
+"""Where a run writes: its result folder, the partial folder it fills first, its CSV series.
+
+A run writes into ``.NAME.partial/`` beside its target and moves it into place at the end, so a
+finished run is never half-written. A run that stops early (a failure, SIGINT or SIGTERM)
+leaves that folder with its readable partial outputs and its checkpoints (``checkpoints/``),
+from which ``--resume`` continues.
+"""
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError
+from .interrupts import Interrupted
+
+REPO_RENDERS = Path(__file__).resolve().parent.parent / "renders"
+CACHE_DIR = REPO_RENDERS / ".cache"  # the packing cache's default home
+CHECKPOINTS = "checkpoints"  # subfolder of the partial folder
+EXIT_FAILED = 3  # a simulation failure: the same scene would fail again, so no resume hint
+
+
+def result_folder(scene, args):
+    """The folder a run's results end up in (--out, or renders/NAME/); refused if it exists
+    and --force was not given, before anything is built or written."""
+    target = args.out if args.out is not None else REPO_RENDERS / scene.name
+    if target.exists() and not args.force:
+        raise ConfigError(f"--out: {target} already exists; pass --force to replace it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return target
+
+
+def partial_folder(target):
+    """Where a run writes until it has finished: beside the target, hidden, under a name that a
+    later ``--resume`` of the same target finds."""
+    return target.parent / f".{target.name}.partial"
+
+
+def prepare_work_folder(work, args, description):
+    """Make the folder a fresh run writes into, or find the checkpoint a resumed one continues
+    from (returned; None for a fresh run). An unfinished run's folder that holds a checkpoint
+    is replaced only with --force; one without a checkpoint holds nothing to resume."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if args.resume:
+        if saved is None:
+            raise ConfigError(f"--resume: no checkpoint in {work / CHECKPOINTS} to continue from")
+        ckpt = Checkpoint(saved)
+        ckpt.check_matches(description)
+        return ckpt
+    if saved is not None and not args.force:
+        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
+                          f"pass --resume to continue it or --force to start over")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    return None
+
+
+def write_series(folder, recorder, rows):
+    with open(folder / f"{recorder.name}.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(recorder.header)
+        for row in rows:
+            w.writerow([f"{v:.9g}" for v in row])
+
+
+def write_all_series(folder, recorders, series):
+    for r in recorders:
+        write_series(folder, r, series[r.name])
+
+
+def write_final_state(folder, sim):
+    """final_state.npz: every particle's x, v, p, kind and body at the end, and x0 at t = 0."""
+    snap = sim.particles.snapshot()
+    np.savez(folder / "final_state.npz", x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
+
+
+def publish(work, target):
+    """Move a finished run's folder into place, without its checkpoints (nothing left to
+    resume), replacing an older result."""
+    shutil.rmtree(work / CHECKPOINTS, ignore_errors=True)
+    if target.exists():
+        shutil.rmtree(target)
+    work.rename(target)
+
+
+class Stopped(Exception):
+    """A run that ended early, leaving its partial outputs (and checkpoints) in its work folder."""
+
+    def __init__(self, message, exit_code, resumable):
+        super().__init__(message)
+        self.exit_code = exit_code
+        self.resumable = resumable
+
+
+def stopped(err, sim, work):
+    """The Stopped report for a failure or an interruption: what happened, where the partial
+    run lies and which checkpoint it can go on from."""
+    from .checkpoint import Checkpoint, newest
+    saved = newest(work / CHECKPOINTS)
+    if saved is None:
+        where = (f"partial outputs in {work}; no checkpoint was written (set "
+                 f"output.checkpoint_interval or --checkpoint-every to keep some)")
+    else:
+        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
+    if isinstance(err, Interrupted):
+        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+    # The checkpoint is for inspection: resuming from it would fail the same way.
+    return Stopped(f"simulation stopped: {err}\n{where}", EXIT_FAILED, False)

@@ -1,0 +1,122 @@
+"""When a run samples, renders and checkpoints, and the loop that steps it there.
+
+Outputs are due at simulated times (the output interval, the frame rate, the snapshots and
+checkpoints the scene asks for), not at step counts, so they do not move with the time step.
+"""
+
+import math
+import sys
+import time
+
+
+def output_times(duration, interval):
+    n = int(math.floor(duration / interval + 1e-9))
+    times = [k * interval for k in range(1, n + 1)]
+    if not times or times[-1] < duration - 1e-12:
+        times.append(duration)
+    return times
+
+
+class Schedule:
+    """The simulated times at which a run samples its recorders, renders frames and writes
+    checkpoints, and how many of each are done (a checkpoint stores ``done``; a resume continues
+    from it). A time is due at the first step that reaches it: steps are not shortened to land
+    on it."""
+
+    def __init__(self, sim, duration, interval, frame_times, checkpoint_interval, done=None,
+                 snapshot_times=()):
+        self.sim = sim
+        checkpoints = output_times(duration, checkpoint_interval) if checkpoint_interval else []
+        self.times = {
+            "samples": output_times(duration, interval),
+            "frames": list(frame_times),
+            "snapshots": [t for t in snapshot_times if t <= duration + 1e-9],
+            # none at the end: the finished run is then written out instead
+            "checkpoints": [t for t in checkpoints if t < duration - 1e-12],
+        }
+        self.done = {name: 0 for name in self.times}
+        self.done.update(done or {})
+
+    def due(self, name):
+        k = self.done[name]
+        times = self.times[name]
+        return k < len(times) and times[k] <= self.sim.t + 1e-9 * self.sim.scene.solver.dt
+
+    def pass_due(self, name):
+        """True if a time of ``name`` is due; marks every due one done."""
+        return bool(self.passed(name))
+
+    def passed(self, name):
+        """The times of ``name`` due now, marked done."""
+        start = self.done[name]
+        while self.due(name):
+            self.done[name] += 1
+        return self.times[name][start:self.done[name]]
+
+    def finished(self, name):
+        """The times of ``name`` done so far."""
+        return self.times[name][:self.done[name]]
+
+    def outputs_pending(self):
+        return any(self.done[n] < len(self.times[n]) for n in ("samples", "frames", "snapshots"))
+
+    def next_time(self):
+        return min(times[self.done[n]] for n, times in self.times.items() if self.done[n] < len(times))
+
+
+def initial_series(sim, recorders):
+    """Every recorder's first sample, at t = 0: {name: rows}."""
+    snap = sim.particles.snapshot()
+    return {r.name: [r.sample(0.0, snap)] for r in recorders}
+
+
+def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint, stop, snapshots):
+    """Step to the end, appending every recorder's sample to ``series`` {name: rows} at each
+    output time, rendering frames and snapshots and writing checkpoints at theirs. A stop asked
+    for (``stop()``, by a signal) ends the run after the step in progress, with a checkpoint."""
+    snap = sim.particles.snapshot()
+    while True:
+        if schedule.pass_due("frames"):
+            frames.render(sim.t, snap)
+        for t_asked in schedule.passed("snapshots"):
+            snapshots.write(t_asked, sim.t, snap)
+        if schedule.pass_due("samples"):
+            for r in recorders:
+                series[r.name].append(r.sample(sim.t, snap))
+        if not schedule.outputs_pending():
+            return
+        if schedule.pass_due("checkpoints") or stop():
+            save_checkpoint(series, {"done": schedule.done, **frames.state()})
+        stop.raise_if_asked()
+        sim.advance_to(schedule.next_time(), stop)
+        snap = sim.particles.snapshot()
+        progress.update(sim.t, sim.steps)
+
+
+class Progress:
+    """One self-rewriting line on a terminal: simulated time, steps per second, ETA."""
+
+    def __init__(self, total, enabled, t_start=0.0, steps_start=0):
+        self.total = total
+        # where the run (or its resumed part) began, so rates count only this process's work
+        self.t_start = t_start
+        self.steps_start = steps_start
+        self.enabled = enabled and sys.stderr.isatty()
+        self.start = time.perf_counter()
+        self.last = 0.0
+
+    def update(self, t, steps):
+        now = time.perf_counter()
+        if not self.enabled or now - self.last < 0.2:
+            return
+        self.last = now
+        elapsed = now - self.start
+        done = t - self.t_start
+        eta = elapsed * (self.total - t) / done if done > 0 else float("nan")
+        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
+                         f"ETA {eta:6.1f} s ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")

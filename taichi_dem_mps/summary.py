@@ -1,0 +1,157 @@
+"""What a finished run reports: summary.json, the plots and figures of merit of its series, and
+the per-stage profile printed at the end.
+
+Plotting (matplotlib) and the diagnostics (Taichi) are imported once a run has ended.
+"""
+
+import csv
+import json
+import math
+
+import numpy as np
+
+from .frames import snapshot_name
+
+def run_summary(sim, args, timing, resumed_from, packing):
+    """The run's record: the scene, its particles and steps, ``timing`` {wall_time_s,
+    cpu_time_s, build_time_s}, the settings it ran with, the stage profile and the packing it
+    started from (None: the scene has none)."""
+    from .packing import code_digest
+    scene = sim.scene
+    summary = {
+        "scene": scene.name,
+        "source": scene.source,
+        "particles": sim.counts(),
+        "tank": {"lower": list(sim.layout.lower), "upper": list(sim.layout.upper)},
+        "steps": sim.steps,
+        "simulated_time_s": sim.t,
+        **timing,
+        "resumed_from_s": resumed_from,
+        "dt_min_s": sim.dt_min,
+        "dt_max_s": sim.dt_max,
+        "steps_reduced_by_limits": sim.reduced_steps,
+        "warnings": sim.warnings,
+        "fluid_put_back_out_of_walls": int(sim.wall_guard.pushed[None]),
+        "dem_substeps": sim.dem.substeps if sim.dem is not None else 0,
+        "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
+        "preset": scene.preset,
+        "settings": sim.settings(),
+        "arch": args.arch,
+        "threads": args.threads,
+        "stage_profile": sim.profile.as_dict(),
+        "code_digest": code_digest()[:16],  # which source made this run (packing.code_digest)
+    }
+    if packing:
+        summary["packing"] = {"cache_key": packing.key, "seed": scene.packing.seed,
+                              "preset": scene.packing.preset, "reused": packing.reused,
+                              "settle_time_s": packing.time, "steps": packing.steps,
+                              "rms_speed_m_s": packing.rms_speed}
+    return summary
+
+
+def snapshot_entries(times, entry):
+    """summary.json's list of the snapshots taken, each with its time after the slide's entry
+    (``entry``: report_landslide's, or None)."""
+    return [{"t_s": t, "file": snapshot_name(t), "t_after_entry_s": t - entry["time_s"] if entry else None}
+            for t in times]
+
+
+def write_summary(folder, summary):
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+def format_profile(profile, wall):
+    """The per-stage profile as lines: stage, calls, seconds, share of the run's wall time."""
+    return "\n".join(f"  {name:20s} {entry['calls']:8d} calls {entry['seconds']:9.2f} s "
+                     f"{100 * entry['seconds'] / max(wall, 1e-12):5.1f} %" for name, entry in profile.items())
+
+
+def report_series(sim, folder, series, recorders):
+    """Plots and figures of merit for the series a scene records (by its ``recorders``)."""
+    recorders = {r.name: r for r in recorders}
+    from .plots import plot_bottom_pressure, plot_front
+    from .references import front_error
+    out = sim.scene.output
+    g = abs(sim.scene.gravity[1])
+    report = {}
+    if "front" in series:
+        t, front = np.array(series["front"]).T
+        a = out.front.column_width
+        plot_front(folder / "front.png", t, front, a, g)
+        try:
+            report["front_rms_relative_error"] = front_error(t, front, a, g)
+        except ValueError as err:
+            report["front_rms_relative_error"] = None
+            report["front_note"] = str(err)
+    if "bottom_pressure" in series:
+        t, p = np.array(series["bottom_pressure"]).T
+        rho = next(m.density for m in sim.layout.materials if m.phase == "water")
+        h = out.bottom_pressure.depth
+        plot_bottom_pressure(folder / "bottom_pressure.png", t, p, rho, g, h)
+        last = t >= t[-1] - 1.0
+        report["p_bottom_mean_last_second"] = float(p[last].mean())
+        report["rho_g_h"] = rho * g * h
+        report["p_bottom_hydrostatic"] = recorders["bottom_pressure"].hydrostatic
+    if "body_height" in series:
+        report["restitution_per_bounce"] = report_rebounds(folder, series["body_height"])
+    report.update(report_landslide(sim, folder, series, recorders))
+    return report
+
+
+def report_rebounds(folder, rows):
+    """rebounds.csv and its plot from a dropped body's height; the restitution of each bounce."""
+    from .dem import RESTITUTION_TARGET
+    from .diagnostics import rebounds
+    from .plots import plot_rebounds
+    t, h = np.array(rows).T
+    apex_t, apex_h, e = rebounds(t, h)
+    with open(folder / "rebounds.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(("bounce", "t", "apex_height", "restitution"))
+        for k, (tk, hk) in enumerate(zip(apex_t, apex_h)):
+            w.writerow((k, f"{tk:.6g}", f"{hk:.6g}", f"{e[k - 1]:.4f}" if k else ""))
+    plot_rebounds(folder / "rebounds.png", t, h, apex_t, apex_h, RESTITUTION_TARGET)
+    return [round(float(v), 4) for v in e]
+
+
+def report_landslide(sim, folder, series, recorders):
+    """Gauge plot and crests, the slide at entry, the deposit, and Heller & Hager's estimate
+    (``recorders``: {name: recorder})."""
+    from .diagnostics import deposit, first_crest
+    from .plots import plot_gauges
+    from .references import heller_hager_wave_height
+    out = sim.scene.output
+    report = {}
+    if "gauges" in series:
+        rec = recorders["gauges"]
+        data = np.array(series["gauges"])
+        t = data[:, 0]
+        plot_gauges(folder / "gauges.png", [(name, t, data[:, 1 + k]) for k, name in enumerate(rec.header[1:])],
+                    sim.scene.name)
+        report["gauges"] = {}
+        for k, name in enumerate(rec.header[1:]):
+            eta = data[:, 1 + k]
+            tc, hc = first_crest(t, eta)
+            report["gauges"][name] = {"first_crest_time_s": tc, "first_crest_height_m": hc,
+                                      "max_elevation_m": float(eta.max()),
+                                      "max_elevation_time_s": float(t[int(np.argmax(eta))]),
+                                      "min_elevation_m": float(eta.min()),
+                                      "max_wave_height_m": float(eta.max() - eta.min())}
+    if "slide" in series:
+        rec = recorders["slide"]
+        snap = sim.particles.snapshot()
+        report["deposit"] = deposit(snap, rec.solid)
+        entry = report["entry"] = rec.entry(series["slide"])
+        if entry is not None and "gauges" in report:
+            h = out.slide.level
+            toe_to_shore = h / math.tan(math.radians(out.slide.slope))
+            estimates = {}
+            for xg, name in zip(out.gauges.x, report["gauges"]):
+                H, P, H_M, x_M = heller_hager_wave_height(
+                    entry["front_velocity_m_s"], entry["thickness_m"], entry["mass_kg_per_m"],
+                    h, out.slide.slope, xg + toe_to_shore)
+                estimates[name] = {"wave_height_m": H, "impulse_product": P, "max_height_m": H_M,
+                                   "max_height_distance_m": x_M,
+                                   "simulated_max_wave_height_m": report["gauges"][name]["max_wave_height_m"]}
+            report["heller_hager_2010"] = estimates
+    return report
