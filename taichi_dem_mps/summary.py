@@ -12,6 +12,12 @@ import numpy as np
 
 from .frames import snapshot_name
 
+# summary.json is read by people as well as by compare and bench: 8 significant digits keep
+# every figure (a float32 run carries about 7) and drop float64's round-off tails
+# (1.8199999999999104 s of simulated time reads 1.82).
+SIGNIFICANT_DIGITS = 8
+
+
 def run_summary(sim, args, timing, resumed_from, packing):
     """The run's record: the scene, its particles and steps, ``timing`` {wall_time_s,
     cpu_time_s, build_time_s}, the settings it ran with, the stage profile and the packing it
@@ -57,7 +63,18 @@ def snapshot_entries(times, entry):
 
 
 def write_summary(folder, summary):
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2))
+    (folder / "summary.json").write_text(json.dumps(rounded(summary), indent=2))
+
+
+def rounded(value, digits=SIGNIFICANT_DIGITS):
+    """``value`` with every float in it, however deep, cut to ``digits`` significant digits."""
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}")
+    if isinstance(value, dict):
+        return {k: rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [rounded(v, digits) for v in value]
+    return value
 
 
 def format_profile(profile, wall):
