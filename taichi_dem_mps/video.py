@@ -13,6 +13,9 @@ from PIL import Image
 
 MP4_CRF = 20  # x264 constant quality: visually clean particle edges at modest size
 GIF_MAX_FPS = 15  # GIFs keep every k-th frame so they stay small; browsers clamp faster ones
+# GIF frames are scaled down to this width: a landslide's 1280 px frame at 480 px was 114 px tall
+# and its time stamp unreadable; at 960 px it reads, and 2.5 s at 12 fps stays near 1 MB.
+GIF_MAX_WIDTH = 960
 
 
 def frame_times(t_end, fps, speed=1.0):
@@ -34,7 +37,7 @@ class VideoWriter:
     Files appear with the first frame; a writer closed with no frames writes nothing.
     """
 
-    def __init__(self, out_dir, name, fps=30, formats=("mp4", "gif"), gif_max_width=480):
+    def __init__(self, out_dir, name, fps=30, formats=("mp4", "gif"), gif_max_width=GIF_MAX_WIDTH):
         unknown = set(formats) - {"mp4", "gif"}
         if unknown or not formats:
             raise ValueError(f"formats must be drawn from ('mp4', 'gif'), got {formats!r}")
