@@ -57,6 +57,7 @@ def main(argv=None):
 def run(args):
     """Build the run, simulate it to the end, write its results; returns (folder, summary)."""
     scene = scene_from_args(args)
+    forget_earlier_runs()
     discs = open_discs(args.renderer)
     try:
         target = result_folder(scene, args)
@@ -81,6 +82,17 @@ def run(args):
         if discs is not None:
             discs.close()
     return target, summary
+
+
+def forget_earlier_runs():
+    """A run in a process that has run one before (compare, the benches, the tests) starts Taichi
+    afresh. Its kernels then load from Taichi's offline cache; in the old Taichi session they
+    would belong to new fields and compile again (about 3 s a build on this project's 2-core
+    machine). A process that has not started Taichi has nothing to forget, and does not import
+    it here: a bad flag is refused without Taichi's banner."""
+    runtime = sys.modules.get(f"{__package__}.runtime")
+    if runtime is not None:
+        runtime.reset()
 
 
 class SceneRun:

@@ -37,6 +37,16 @@ def _taichi_quiet():
     runtime.reset()
 
 
+@pytest.fixture(autouse=True)
+def _fresh_taichi(request):
+    """Each test starts Taichi afresh, so the kernels an earlier test compiled load from Taichi's
+    offline cache: a second Simulation in one Taichi session has new fields, and its kernels
+    compile again (about 3 s a build). A module whose module fixtures hold Taichi fields says
+    so with KEEPS_TAICHI_FIELDS = True."""
+    if not getattr(request.module, "KEEPS_TAICHI_FIELDS", False):
+        runtime.reset()
+
+
 def toml_value(value):
     """A TOML literal for a scene value (inline tables, so any nesting fits on one line)."""
     if isinstance(value, bool):

@@ -18,6 +18,10 @@ from taichi_dem_mps.neighbours import CellList
 from taichi_dem_mps.particles import BODY, SEDIMENT, WALL, Particles
 from taichi_dem_mps.rigid import RigidBodies, compact_cluster, shape_from_mask
 
+# The precision fixture starts Taichi for the module and its labs' fields live across tests
+# (tests/conftest.py).
+KEEPS_TAICHI_FIELDS = True
+
 L0 = 0.01
 RHO = 2650.0
 M = RHO * L0 ** 2

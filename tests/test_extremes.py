@@ -224,6 +224,7 @@ def test_an_unknown_preset_is_refused():
         scene_from_dict({**two_layer_tank(), "preset": "quick"})
 
 
+@pytest.mark.slow
 def test_still_water_stays_at_rest_for_60_s_at_the_fast_preset():
     scene = load_scene("still_water", "fast")
     sim = Simulation(scene)

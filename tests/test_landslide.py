@@ -1,77 +1,79 @@
-"""The paper's experiment (its figs. 4 and 5) at the default settings: the four landslide scenes
-run for their full 5 s, from a packing computed afresh (each test session has its own cache).
+"""The paper's experiment (its figs. 4 and 5) at the default settings, from packings computed
+afresh (each test session has its own cache), on one thread: bit-for-bit what docs/validation.md
+reports.
 
 What the paper found, asserted here: the first wave at the gauge is highest for sediment fluid
 alone, lower for each mixture (on average over three piles of each: one pile's crest is chaotic),
-lowest for cobbles alone; the cobbles' deposit lies nearer the toe
-than the sediment fluid's, which runs further offshore. And in every scene: no particle leaves the
-tank, no NaN, every clast keeps its particles and its shape; the simulated wave height is within a
-factor 2.5 of Heller & Hager's estimate from the slide at entry. (Wall time per scene is a
-benchmark figure in the README, not asserted here.)
+lowest for cobbles alone; the cobbles' deposit lies nearer the toe than the sediment fluid's,
+which runs further offshore. And in every scene: no particle leaves the tank, no NaN, every clast
+keeps its particles and its shape; the simulated wave height is within a factor 2.5 of Heller &
+Hager's estimate from the slide at entry.
+
+Every first crest reaches the gauge at x = 1 m by 1.8 s, so the ranking runs 2 s. The full 5 s
+runs (where the deposits come to rest) are marked slow, and they check that the first 2 s of a
+5 s run give the 2 s run's crest.
 """
 
+import csv
 import json
 
 import numpy as np
 import pytest
 
 from taichi_dem_mps import scene as scene_cli
+from taichi_dem_mps.diagnostics import first_crest
+from taichi_dem_mps.particles import moving_mask
 
 LANDSLIDES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
+WITH_SEDIMENT_FLUID = LANDSLIDES[:3]
+RANKING_DURATION = 2.0  # s: the latest first crest (cobbles alone) reaches the gauge at 1.80 s
+GAUGE = "eta_1.000"
 
-
-@pytest.fixture(scope="session")
-def landslide_runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("landslides")
-    out = {}
-    for name in LANDSLIDES:
-        folder = root / name
-        # one thread: bit-for-bit what the README's figures were measured with
-        code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet", "--threads", "1",
-                               "--cache", str(root / "cache"), "--final-state"])
-        assert code == 0
-        out[name] = (json.loads((folder / "summary.json").read_text()), np.load(folder / "final_state.npz"))
-    return root, out
-
-
-@pytest.fixture
-def landslides(landslide_runs):
-    return landslide_runs[1]
-
-
-def crest(summary):
-    return summary["gauges"]["eta_1.000"]["first_crest_height_m"]
-
-
-def test_every_slide_with_sediment_fluid_makes_a_higher_first_wave_than_cobbles_alone(landslides):
-    heights = {name: crest(s) for name, (s, _) in landslides.items()}
-    assert all(h is not None and h > 0 for h in heights.values()), heights
-    for name in ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"):
-        assert heights[name] > heights["cobbles"], heights
-
-
-# The paper: sediment fluid alone makes the highest first wave. One pile cannot show that here: the
-# first crest moves by 15 % and more with how the pile happened to settle, and each mixture has come
-# out above sediment fluid alone from one pile or another (one thread: the cobble mixture 81.0
-# against 78.3 mm at f5434ac and 77.2 against 74.2 mm at 12644f7, the gravel mixture 78.2 against
-# 76.1 mm at 0bc16c3; over seeds 0, 1, 2 at 12644f7: 79.1, 72.8, 68.9 mm). So the ranking
-# is taken over three piles of each slide: the session's (seed 0) and two other realisations.
+# One pile's first crest moves by 15 % and more with how the pile happened to settle, and each
+# mixture has come out above sediment fluid alone from one pile or another. So the ranking is
+# taken over three piles of each slide: the session's (seed 0) and two other realisations.
 PILE_SEEDS = (1, 2)
 
 
+def run_landslide(root, name, duration, seed=0):
+    """One thread: bit-for-bit what the documented figures were measured with."""
+    folder = root / (name if seed == 0 else f"{name}-seed{seed}")
+    code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet", "--threads", "1",
+                           "--duration", str(duration), "--cache", str(root / "cache"),
+                           "--packing-seed", str(seed), "--final-state"])
+    assert code == 0
+    return folder, json.loads((folder / "summary.json").read_text()), np.load(folder / "final_state.npz")
+
+
 @pytest.fixture(scope="session")
-def first_crests_over_piles(landslide_runs):
-    root, runs = landslide_runs
-    crests = {}
-    for name in ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"):
-        crests[name] = [crest(runs[name][0])]
-        for seed in PILE_SEEDS:
-            folder = root / f"{name}-seed{seed}"
-            code = scene_cli.main([name, "--out", str(folder), "--no-video", "--quiet", "--threads", "1",
-                                   "--cache", str(root / "cache"), "--packing-seed", str(seed)])
-            assert code == 0
-            crests[name].append(crest(json.loads((folder / "summary.json").read_text())))
-    return crests
+def ranking_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("landslides")
+    return root, {name: run_landslide(root, name, RANKING_DURATION) for name in LANDSLIDES}
+
+
+@pytest.fixture(scope="session")
+def full_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("landslides_5s")
+    return {name: run_landslide(root, name, 5.0) for name in LANDSLIDES}
+
+
+def crest(summary):
+    return summary["gauges"][GAUGE]["first_crest_height_m"]
+
+
+def test_every_slide_with_sediment_fluid_makes_a_higher_first_wave_than_cobbles_alone(ranking_runs):
+    heights = {name: crest(s) for name, (_, s, _) in ranking_runs[1].items()}
+    assert all(h is not None and h > 0 for h in heights.values()), heights
+    for name in WITH_SEDIMENT_FLUID:
+        assert heights[name] > heights["cobbles"], heights
+
+
+@pytest.fixture(scope="session")
+def first_crests_over_piles(ranking_runs):
+    root, runs = ranking_runs
+    return {name: [crest(runs[name][1])] + [crest(run_landslide(root, name, RANKING_DURATION, seed)[1])
+                                            for seed in PILE_SEEDS]
+            for name in WITH_SEDIMENT_FLUID}
 
 
 @pytest.mark.parametrize("mixture", ["sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"])
@@ -80,20 +82,11 @@ def test_sediment_fluid_alone_makes_a_higher_first_wave_than_the_mixture(first_c
     assert np.mean(crests["sediment_fluid"]) > np.mean(crests[mixture]), crests
 
 
-def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(landslides):
-    cobbles = landslides["cobbles"][0]["deposit"]
-    fluid = landslides["sediment_fluid"][0]["deposit"]
-    assert abs(cobbles["centroid_m"][0]) < abs(fluid["centroid_m"][0]), (cobbles, fluid)
-    assert fluid["x_max_m"] > cobbles["x_max_m"]
-
-
-@pytest.mark.parametrize("name", LANDSLIDES)
-def test_landslide_invariants(landslides, name):
-    summary, state = landslides[name]
+def assert_invariants(summary, state):
     x = state["x"]
     assert np.isfinite(x).all() and np.isfinite(state["v"]).all()
     lower, upper = summary["tank"]["lower"], summary["tank"]["upper"]
-    moving = np.isin(state["kind"], (0, 1, 2))
+    moving = moving_mask(state["kind"])
     assert (x[moving, 0] > lower[0]).all() and (x[moving, 0] < upper[0]).all() and (x[moving, 1] > lower[1]).all()
     assert moving.sum() == sum(summary["particles"][k] for k in ("water", "sediment", "body"))
     body = state["body"]
@@ -104,40 +97,89 @@ def test_landslide_invariants(landslides, name):
         np.testing.assert_allclose(d_now, d_start, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", LANDSLIDES[:3])
-def test_wave_height_is_within_heller_hager_bounds(landslides, name):
-    """A factor 2.5 for the slides with sediment fluid (SPEC 8: Heller & Hager is fitted on 30-90
-    degree slopes, a sanity bound at 20): 0.96-1.61 over seeds 0, 1, 2 at b48a9a4, and at 37d55d0
-    with the front's detached particles set aside (the cobble mixture's seed 0 then 1.26, now 1.35)."""
-    assert 1 / 2.5 <= heller_hager_ratio(landslides, name) <= 2.5
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_landslide_invariants(ranking_runs, name):
+    _, summary, state = ranking_runs[1][name]
+    assert_invariants(summary, state)
 
 
-def test_cobbles_alone_make_a_lower_wave_than_heller_hager_within_an_order_of_magnitude(landslides):
-    """Cobbles alone are no dense granular slide: the pile of clasts (mu_f = 0.5 > tan 20 deg, it
-    cannot slide) topples in as it happened to settle, water flows through its voids, and its
-    'thickness at entry', which the estimate takes as the slide's, is that of a toppling heap
-    (0.049 m at 12644f7; 0.114, 0.058, 0.161 m for seeds 0, 1, 2 at b48a9a4). Over the piles
-    settled so far it made 0.27-0.64 of the estimate (0.28, 0.64, 0.37 for seeds 0-2 at b48a9a4),
-    below it every time; a factor 2.5 held for the shipped pile by chance (0.53, then 0.28 after
-    b48a9a4 settled it anew). Asserted: below the estimate, within an order of
-    magnitude of it (SPEC 8's use of it)."""
-    assert 0.1 <= heller_hager_ratio(landslides, "cobbles") < 1.0
-
-
-def heller_hager_ratio(landslides, name):
-    summary, _ = landslides[name]
-    hh = summary["heller_hager_2010"]["eta_1.000"]
+def heller_hager_ratio(summary):
+    hh = summary["heller_hager_2010"][GAUGE]
     return hh["simulated_max_wave_height_m"] / hh["wave_height_m"]
 
 
-def test_compare_reuses_the_runs_and_draws_figs_4_and_5(landslide_runs):
+@pytest.mark.parametrize("name", WITH_SEDIMENT_FLUID)
+def test_wave_height_is_within_heller_hager_bounds(ranking_runs, name):
+    """A factor 2.5 for the slides with sediment fluid (SPEC 8: Heller & Hager is fitted on 30-90
+    degree slopes, a sanity bound at 20), over the first wave (2 s)."""
+    assert 1 / 2.5 <= heller_hager_ratio(ranking_runs[1][name][1]) <= 2.5
+
+
+def test_cobbles_alone_make_a_lower_wave_than_heller_hager_within_an_order_of_magnitude(ranking_runs):
+    """Cobbles alone are no dense granular slide: the pile of clasts (mu_f = 0.5 > tan 20 deg, it
+    cannot slide) topples in as it happened to settle, water flows through its voids, and its
+    'thickness at entry', which the estimate takes as the slide's, is that of a toppling heap.
+    Over the piles settled so far it made 0.27-0.64 of the estimate, below it every time.
+    Asserted: below the estimate, within an order of magnitude of it (SPEC 8's use of it)."""
+    assert 0.1 <= heller_hager_ratio(ranking_runs[1]["cobbles"][1]) < 1.0
+
+
+def crest_from_gauges_csv(folder, until=None):
+    """The first crest recomputed from the series a run wrote (gauges.csv), not its summary."""
+    with open(folder / "gauges.csv", newline="") as fh:
+        rows = np.array([[float(row["t"]), float(row[GAUGE])] for row in csv.DictReader(fh)])
+    if until is not None:
+        rows = rows[rows[:, 0] <= until + 1e-9]
+    return first_crest(rows[:, 0], rows[:, 1])[1]
+
+
+def test_compare_reuses_the_runs_and_draws_figs_4_and_5(ranking_runs):
+    """compare reads the finished runs (it runs nothing: no summary is rewritten), tabulates each
+    scene's first crest as its gauge series gives it, and draws both figures."""
     import imageio.v3 as iio
     from taichi_dem_mps import compare
-    root, runs = landslide_runs
-    assert compare.main(["--renders", str(root)]) == 0
+    root, runs = ranking_runs
+    written = {name: (folder / "summary.json").stat().st_mtime_ns for name, (folder, _, _) in runs.items()}
+    assert compare.main(["--renders", str(root), "--duration", str(RANKING_DURATION)]) == 0
+    assert {name: (folder / "summary.json").stat().st_mtime_ns for name, (folder, _, _) in runs.items()} == written
     table = json.loads((root / "compare" / "compare.json").read_text())
-    assert {name: row["first_crest_height_m"] for name, row in table.items()} == \
-        {name: crest(s) for name, (s, _) in runs.items()}
+    for name, (folder, _, _) in runs.items():
+        assert table[name]["first_crest_height_m"] == pytest.approx(crest_from_gauges_csv(folder), rel=1e-6)
     for fig in ("fig4_snapshots.png", "fig5_gauges.png"):
         image = iio.imread(root / "compare" / fig)
         assert image.shape[0] > 200 and image.shape[1] > 400 and image.std() > 10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_five_second_landslide_invariants_and_its_first_2_s_crest(full_runs, name):
+    """The whole run stays in the tank with its clasts intact, and the first crest read from its
+    first 2 s is the whole run's: a 2 s run shows it."""
+    folder, summary, state = full_runs[name]
+    assert summary["simulated_time_s"] == pytest.approx(5.0)
+    assert_invariants(summary, state)
+    assert crest_from_gauges_csv(folder, until=RANKING_DURATION) == pytest.approx(crest(summary), rel=1e-6)
+
+
+def assert_cobbles_nearer_the_toe(runs):
+    cobbles = runs["cobbles"][1]["deposit"]
+    fluid = runs["sediment_fluid"][1]["deposit"]
+    assert abs(cobbles["centroid_m"][0]) < abs(fluid["centroid_m"][0]), (cobbles, fluid)
+    assert fluid["x_max_m"] > cobbles["x_max_m"]
+
+
+def test_at_2_s_cobbles_stay_near_the_toe_and_sediment_fluid_has_run_offshore(ranking_runs):
+    assert_cobbles_nearer_the_toe(ranking_runs[1])
+
+
+@pytest.mark.slow
+def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(full_runs):
+    assert_cobbles_nearer_the_toe(full_runs)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_five_second_wave_height_is_within_heller_hager_bounds(full_runs, name):
+    """Over the whole run, the end wall's reflection included: as over the first wave."""
+    lower, upper = (0.1, 1.0) if name == "cobbles" else (1 / 2.5, 2.5)
+    assert lower <= heller_hager_ratio(full_runs[name][1]) <= upper

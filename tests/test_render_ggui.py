@@ -26,6 +26,9 @@ from taichi_dem_mps.scene import EXIT_NO_VULKAN
 
 from test_render import BODY_ID, L0, SIZE, VIEW, _scene
 
+# ggui, a module fixture, holds one GGUI window for every test (tests/conftest.py).
+KEEPS_TAICHI_FIELDS = True
+
 REPO = Path(__file__).resolve().parent.parent
 COLOUR_TOLERANCE = 1  # 8-bit levels: the float -> 8-bit rounding (see the module docstring)
 

@@ -8,6 +8,10 @@ from taichi_dem_mps import runtime
 from taichi_dem_mps.particles import BODY, WATER, Particles
 from taichi_dem_mps.rigid import MEMBER_SELF_INERTIA, RigidBodies, compact_cluster, shape_from_mask
 
+# The precision fixture starts Taichi for the module and its fields live across tests
+# (tests/conftest.py).
+KEEPS_TAICHI_FIELDS = True
+
 L0 = 0.01
 RHO = 2650.0
 M = RHO * L0 ** 2

@@ -5,12 +5,12 @@ starts from.
 From the lattice, met and asserted: the bottom pressure over the last second within 3 % of
 rho g h; kinetic energy decaying; no particle leaving the tank; no particle more than 2 l0 below
 the surface flagged free-surface after 0.5 s. Not met there: the largest drift stays below l0
-(measured 2.45 l0 at 3 s on all threads, 1.66 l0 at one thread at 0bc16c3): the top rows slip
+(measured 1.66 l0 at 3 s on one thread, 2.45 l0 on all threads): the top rows slip
 sideways into another arrangement in the first 1.5-3 s and then stay; an expected failure below.
 
 The scene lets the water settle from the lattice for 3 s first (``packing.fluid_time``); from
-that state all the criteria hold over the next 3 s, drift below l0 included (0.46 l0 at one thread at e66cf19;
-0.20 and 0.85 l0 in two runs on two threads),
+that state all the criteria hold over the next 3 s, drift below l0 included (0.46 l0 on one
+thread; 0.20 and 0.85 l0 in two runs on two threads),
 and the water stays at rest.
 """
 
@@ -35,7 +35,7 @@ def run_for(scene, layout=None, duration=3.0):
     count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift.
     One thread, so the run is the same every time: on two threads the float sums land in
     another order each run, and three runs of the settled start read the last second's bottom
-    pressure at +0.4, -1.2 and -3.6 % (one thread: -1.4 %, at f57196e)."""
+    pressure at +0.4, -1.2 and -3.6 % (one thread: -1.4 %)."""
     sim = Simulation(scene, layout=layout, threads=1)
     recs = {r.name: r for r in recorders_for(sim)}
     water = sim.layout.kind == WATER
@@ -115,7 +115,7 @@ def test_particles_drift_less_than_l0_from_the_lattice(lattice_run):
 
 
 def test_settled_water_drifts_less_than_l0(settled_run):
-    """Measured 0.46 l0 over the 3 s at one thread (e66cf19); 0.19 l0 at 0bc16c3."""
+    """Measured 0.46 l0 over the 3 s on one thread."""
     assert settled_run.drift < 1.0, f"max drift {settled_run.drift:.2f} l0"
 
 
