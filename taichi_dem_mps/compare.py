@@ -2,8 +2,9 @@
 
 Runs (or reuses, from ``renders/NAME/``) the four landslide scenes and draws into
 ``renders/compare/``: ``fig4_snapshots.png`` (the paper's fig. 4: a grid of snapshots, scene by
-time), ``fig5_gauges.png`` (its fig. 5: the four gauge series on one axis) and ``compare.json``
-(first crest, maximum wave height, deposit and Heller & Hager's estimate of each scene).
+time), ``fig5_gauges.png`` (its fig. 5: the four gauge series on one axis), ``compare.json``
+(first crest, maximum wave height, deposit and Heller & Hager's estimate of each scene) and
+``compare.md`` (those figures as the README's table).
 A scene is reused when its folder holds a finished run of at least the asked duration; pass
 ``--rerun`` to run it again.
 
@@ -163,6 +164,28 @@ def mm(metres):
     return "   --" if metres is None else f"{1e3 * metres:5.1f}"
 
 
+def headline_table(table, seeds):
+    """compare.md: the README's table of the four landslides, as this command makes it."""
+    from .tradeoff import markdown_row
+    over = len(seeds) > 1
+    header = ["scene", f"first crest, pile {seeds[0]}"]
+    header += [f"mean (sd), piles {', '.join(map(str, seeds))}"] if over else []
+    header += ["entry", "deposit x range, centroid", "max wave / Heller & Hager"]
+    lines = [markdown_row(header), markdown_row(["---"] * len(header))]
+    for name, row in table.items():
+        crest, entry, dep, hh = row["first_crest_height_m"], row["entry"], row["deposit"], row["heller_hager_2010"]
+        cells = [f"`{name}`", "--" if crest is None else f"{1e3 * crest:.1f} mm at {row['first_crest_time_s']:.2f} s"]
+        if over:
+            cells.append(f"{mm(row['first_crest_mean_m']).strip()} ({mm(row['first_crest_sd_m']).strip()}) mm")
+        cells.append("--" if entry is None else f"{entry['time_s']:.2f} s")
+        cells.append("--" if dep is None else
+                     f"{dep['x_min_m']:.2f} .. {dep['x_max_m']:.2f} m, {dep['centroid_m'][0]:.2f} m")
+        cells.append("--" if hh is None else
+                     f"{1e3 * hh['simulated_max_wave_height_m']:.0f} / {1e3 * hh['wave_height_m']:.0f} mm")
+        lines.append(markdown_row(cells))
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
@@ -182,6 +205,7 @@ def main(argv=None):
         for name, spread in crest_over_seeds(by_seed).items():
             table[name].update(spread)
     (target / "compare.json").write_text(json.dumps(table, indent=2))
+    (target / "compare.md").write_text(headline_table(table, args.seeds))
     for name, row in table.items():
         crest = row["first_crest_height_m"]
         print(f"{name:32s} first crest {1e3 * crest if crest else float('nan'):6.1f} mm   "

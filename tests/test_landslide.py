@@ -145,6 +145,8 @@ def test_compare_reuses_the_runs_and_draws_figs_4_and_5(ranking_runs):
     table = json.loads((root / "compare" / "compare.json").read_text())
     for name, (folder, _, _) in runs.items():
         assert table[name]["first_crest_height_m"] == pytest.approx(crest_from_gauges_csv(folder), rel=1e-6)
+    rows = (root / "compare" / "compare.md").read_text().splitlines()[2:]
+    assert [row.split(" | ")[0] for row in rows] == [f"| `{name}`" for name in LANDSLIDES]
     for fig in ("fig4_snapshots.png", "fig5_gauges.png"):
         image = iio.imread(root / "compare" / fig)
         assert image.shape[0] > 200 and image.shape[1] > 400 and image.std() > 10
