@@ -158,7 +158,7 @@ def test_five_second_landslide_invariants_and_its_first_2_s_crest(full_runs, nam
     """The whole run stays in the tank with its clasts intact, and the first crest read from its
     first 2 s is the whole run's: a 2 s run shows it."""
     folder, summary, state = full_runs[name]
-    assert summary["simulated_time_s"] == pytest.approx(5.0)
+    assert summary["simulated_time_s"] >= 5.0 - 1e-9  # the step that reaches 5 s ends it
     assert_invariants(summary, state)
     assert crest_from_gauges_csv(folder, until=RANKING_DURATION) == pytest.approx(crest(summary), rel=1e-6)
 
