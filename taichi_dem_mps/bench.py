@@ -1,4 +1,4 @@
-"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem|tradeoff|presets [options]``.
+"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem|tradeoff|presets|speed [options]``.
 
 ``mps``: the dam break at several spacings, the time step fixed at --dt where the Courant limit
 allows (steps past it are shortened and counted). Prints particles, steps per second, us per
@@ -21,6 +21,7 @@ from .config import load_scene, scene_from_dict
 from .failures import SimulationFailure
 from .outputs import REPO_RENDERS
 from .solver import Simulation, StageProfile
+from .speed import bench_speed
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 
 
@@ -116,6 +117,12 @@ def threads_option(text):
     return value
 
 
+def positive_int(text):
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return int(text)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.bench")
     sub = ap.add_subparsers(dest="what", required=True)
@@ -148,9 +155,18 @@ def main(argv=None):
     presets.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
                          help="piles to run each scene from (packing.seed; default 0); with more than one, "
                               "each preset's mean first crest over them against fine's")
+    speed = sub.add_parser("speed", help="the speed targets: whole runs on one thread, interleaved "
+                                         "with another revision's (speed.py)")
+    speed.add_argument("--against", metavar="REV", help="a git revision of this repository to compare with")
+    speed.add_argument("--pairs", type=positive_int, default=3, help="interleaved runs per tree and case (default 3)")
+    speed.add_argument("--full", action="store_true", help="also the paper preset and l0 = 0.0025 m (long)")
+    speed.add_argument("--cases", nargs="+", metavar="WORD", help="only the cases whose name holds a WORD "
+                                                                   "(e.g. landslide, 'l0 = 0.005', start-up)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if args.what == "presets":
         check_seeds(presets, args.seeds)
+    if args.what == "speed":
+        return bench_speed(args)
     {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
     return 0
 

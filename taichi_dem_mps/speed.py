@@ -1,0 +1,154 @@
+"""Speed against its targets, and against another revision: ``python -m taichi_dem_mps.bench speed``.
+
+Every case is a whole process of the scene runner on one thread, what a user waits for, so a
+revision is measured as it runs. ``--against REV`` exports REV from this git repository into a
+temporary folder and runs each case alternately on it and on this tree (old, new, old, new ...):
+this VM's speed swings by up to 4x from hour to hour, and a ratio taken within one interleaved
+script survives that where an absolute figure does not. Each tree first runs every case once,
+untimed, so that its packings and Taichi's kernel cache are warm.
+"""
+
+import io
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+TREE = Path(__file__).resolve().parent.parent
+LANDSLIDE = "sediment_fluid_cobbles_gravel"  # every stage: sediment fluid, clasts, DEM
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row of the issue's table: a scene-runner command, the figure read from its run, and
+    its target: a speed-up over the reference revision, or a time of its own (s)."""
+    name: str
+    argv: tuple
+    figure: str  # "wall_s": the whole process; "us_per_particle_step": inside the run
+    target_speedup: float | None = None
+    target_s: float | None = None
+    full_only: bool = False
+
+
+CASES = (
+    Case("landslide 5 s, balanced", (LANDSLIDE, "--duration", "5"), "wall_s", 2.7),
+    Case("landslide 5 s, fast", (LANDSLIDE, "--duration", "5", "--preset", "fast"), "wall_s", 5.0),
+    Case("landslide 5 s, paper", (LANDSLIDE, "--duration", "5", "--preset", "paper"), "wall_s", 2.5,
+         full_only=True),
+    Case("dam break l0 = 0.01", ("dam_break", "--duration", "0.5"), "us_per_particle_step", 4.0),
+    Case("dam break l0 = 0.005", ("dam_break", "--duration", "0.25", "--l0", "0.005"), "us_per_particle_step"),
+    Case("dam break l0 = 0.0025", ("dam_break", "--duration", "0.05", "--l0", "0.0025"), "us_per_particle_step",
+         full_only=True),
+    # start-up to the first step done, warm caches: the issue's target is 2 s
+    Case("start-up, one step of dam break", ("dam_break", "--duration", "0.001"), "wall_s", target_s=2.0),
+)
+
+
+def export_revision(rev, into):
+    """REV's tracked files, as git has them, under ``into``; a ValueError naming REV if git cannot."""
+    done = subprocess.run(["git", "-C", str(TREE), "archive", "--format=tar", rev], capture_output=True)
+    if done.returncode != 0:
+        raise ValueError(f"--against: git cannot export {rev!r}: {done.stderr.decode().strip()}")
+    with tarfile.open(fileobj=io.BytesIO(done.stdout)) as tar:
+        tar.extractall(into, filter="data")
+    return Path(into)
+
+
+def run_case(tree, case, work):
+    """One run of ``case`` from the package in ``tree``: its figure and its summary.json."""
+    out = work / "out"
+    cmd = [sys.executable, "-m", "taichi_dem_mps.scene", *case.argv, "--out", str(out), "--force",
+           "--no-video", "--quiet", "--threads", "1", "--cache", str(work / "cache")]
+    t0 = time.perf_counter()
+    env = {**os.environ, "PYTHONPATH": str(tree)}  # the tree's package, not the installed one
+    done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"{case.name}: exit {done.returncode} from {tree}: {done.stderr[-2000:]}")
+    summary = json.loads((out / "summary.json").read_text())
+    return figure_of(case.figure, wall, summary), summary
+
+
+def figure_of(kind, wall, summary):
+    if kind == "wall_s":
+        return wall
+    particles = sum(summary["particles"].values())
+    return 1e6 * summary["wall_time_s"] / (summary["steps"] * particles)
+
+
+def speedups(old, new):
+    """Old over new per interleaved pair (every figure is a time): above 1, this tree is faster."""
+    return [o / n for o, n in zip(old, new)]
+
+
+def spread(values):
+    return f"{statistics.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
+
+
+def verdict(case, ratios, new):
+    if case.target_s is not None:
+        return "met" if statistics.median(new) <= case.target_s else f"> {case.target_s:g} s"
+    if case.target_speedup is None or ratios is None:
+        return ""
+    return "met" if statistics.median(ratios) >= case.target_speedup else f"< {case.target_speedup:g}x"
+
+
+def bench_speed(args):
+    from .bench import machine
+    from .tradeoff import markdown_row
+    cases = [c for c in CASES if (args.full or not c.full_only) and (not args.cases or
+                                                                     any(w in c.name for w in args.cases))]
+    if not cases:
+        print(f"error: --cases: no case's name holds any of {args.cases}; the cases: "
+              f"{', '.join(c.name for c in CASES)}", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="tdm-speed-") as tmp:
+        tmp = Path(tmp)
+        try:
+            trees = {"new": TREE} | ({"old": export_revision(args.against, tmp / "rev")} if args.against else {})
+        except ValueError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(f"# bench speed: {args.pairs} interleaved run(s) per tree and case, one thread each, "
+              f"machine: {machine()}; reference: {args.against or 'none'}")
+        work = {label: tmp / label for label in trees}
+        for folder in work.values():
+            folder.mkdir()
+        for case in cases:  # untimed: packings and kernel caches warm
+            for label, tree in trees.items():
+                run_case(tree, case, work[label])
+        print(markdown_row(["case", "figure", "this tree", "reference", "speed-up (median [range])",
+                            "target", "verdict"]))
+        print(markdown_row(["---"] * 7), flush=True)
+        profiled = None
+        for case in cases:
+            figures = {label: [] for label in trees}
+            for _ in range(args.pairs):
+                for label in ("old", "new"):
+                    if label in trees:
+                        figure, summary = run_case(trees[label], case, work[label])
+                        figures[label].append(figure)
+                        profiled = profiled or (summary if label == "new" else None)
+            ratios = speedups(figures["old"], figures["new"]) if "old" in trees else None
+            target = (f"<= {case.target_s:g} s" if case.target_s is not None else
+                      f">= {case.target_speedup:g}x" if case.target_speedup else "")
+            row = markdown_row([case.name, case.figure, spread(figures["new"]),
+                                spread(figures["old"]) if ratios else "", spread(ratios) if ratios else "",
+                                target, verdict(case, ratios, figures["new"])])
+            print(row, flush=True)
+    print_profile(profiled)
+    return 0
+
+
+def print_profile(summary):
+    """This tree's stages and CG iterations in the first case's last run."""
+    from .summary import format_profile
+    print(f"\n# stages of {summary['scene']} ({summary['steps']} steps, "
+          f"{summary['pressure_iterations_per_step']:.1f} CG iterations a step), this tree:")
+    print(format_profile(summary["stage_profile"], summary["wall_time_s"]))

@@ -1,0 +1,36 @@
+"""bench speed's arithmetic and its refusal of a revision git cannot export (its runs are a
+benchmark, not a test: docs/performance.md)."""
+
+import pytest
+
+from taichi_dem_mps import bench
+from taichi_dem_mps.speed import CASES, figure_of, speedups, verdict
+
+
+def test_speedup_is_old_time_over_new_time_pair_by_pair():
+    assert speedups([10.0, 12.0, 9.0], [5.0, 4.0, 9.0]) == [2.0, 3.0, 1.0]
+
+
+def test_figures_read_from_a_summary():
+    summary = {"wall_time_s": 2.0, "steps": 1000, "particles": {"water": 1500, "wall": 500}}
+    assert figure_of("wall_s", 7.5, summary) == 7.5
+    assert figure_of("us_per_particle_step", 7.5, summary) == pytest.approx(1.0)
+
+
+def test_verdict_on_the_median_speedup():
+    balanced = next(c for c in CASES if c.name == "landslide 5 s, balanced")
+    assert verdict(balanced, [2.8, 2.6, 3.0], [15.0]) == "met"
+    assert verdict(balanced, [2.0, 3.0, 2.5], [15.0]) == "< 2.7x"
+    startup = next(c for c in CASES if c.target_s is not None)
+    assert verdict(startup, None, [1.5, 2.5, 1.9]) == "met"
+
+
+def test_an_unknown_revision_is_refused_with_its_name(capsys):
+    assert bench.main(["speed", "--against", "no-such-revision", "--pairs", "1"]) == 2
+    assert "--against: git cannot export 'no-such-revision'" in capsys.readouterr().err
+
+
+def test_pairs_must_be_positive():
+    with pytest.raises(SystemExit) as stop:
+        bench.main(["speed", "--pairs", "0"])
+    assert stop.value.code == 2
