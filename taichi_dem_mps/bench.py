@@ -105,22 +105,14 @@ def bench_dem(args):
 THREADS_HELP = "CPU threads per run: 1 (default, repeatable) or 'all' (every core, what a plain run uses)"
 
 
-def threads_option(text):
-    if text == "all":
-        return None
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive whole number or 'all', got {text!r}")
-    return value
-
-
-def positive_int(text):
+def positive_int(text, allowed="a whole number >= 1"):
     if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
     return int(text)
+
+
+def threads_option(text):
+    return None if text == "all" else positive_int(text, "a whole number >= 1 or 'all'")
 
 
 def main(argv=None):

@@ -147,7 +147,7 @@ def bench_speed(args):
 
 
 def print_profile(summary):
-    """This tree's stages and CG iterations in the first case's last run."""
+    """This tree's stages and CG iterations in its first timed run of the first case."""
     from .summary import format_profile
     print(f"\n# stages of {summary['scene']} ({summary['steps']} steps, "
           f"{summary['pressure_iterations_per_step']:.1f} CG iterations a step), this tree:")
