@@ -22,10 +22,10 @@ volume from drifting. n* already holds the step's compression, so the divergence
 
 Solved with preconditioned conjugate gradients in kernels, warm-started from the last step's
 pressure, to a relative residual <= tolerance (|b - Ap| / |b| for the per-phase driver; the same
-for the SSOR-split system in the one-kernel driver); the matrix rows sit next to the neighbour
-list, so a product is one gather. Two drivers: the whole solve in one serial kernel
-with an SSOR preconditioner (CPU, small systems: launch-bound), or a parallel kernel per CG phase
-with a Jacobi preconditioner (GPU, large systems).
+for the SSOR-split system in the one-kernel driver). Two drivers, each with the storage it reads:
+the whole solve in one serial kernel with an SSOR preconditioner (CPU, small systems:
+launch-bound), on the unknowns alone and the packed lower triangle; or a parallel kernel per CG
+phase with a Jacobi preconditioner (GPU, large systems), on full rows by particle.
 """
 
 import taichi as ti
@@ -52,26 +52,48 @@ class PressureSolver:
         self.max_iterations = int(max_iterations)
         self.reference_density = float(reference_density)
         self.one_kernel = bool(one_kernel)
-        self.source = source  # "density" or "mixed": see the module's docstring
+        self.source_form = source  # "density" or "mixed": see the module's docstring
         n = particles.n_particles
         real = particles.real
         self.unknown = ti.field(ti.i32, n)
         self.diag = ti.field(real, n)
-        # Off-diagonal row entries, split by column: j < i from the front (n_lower of them), j > i
-        # from the back (n_upper), so each Gauss-Seidel sweep of the SSOR preconditioner reads
-        # only its own triangle. Couplings to Dirichlet and dummy particles are not stored.
+        self.b = ti.field(real, n)
+        # The per-phase driver's rows, by particle: off-diagonal entries split by column, j < i
+        # from the front (n_lower of them), j > i from the back (n_upper). Couplings to
+        # Dirichlet and dummy particles are not stored.
         self.off = ti.field(real, (n, cells.max_neighbours))
         self.col = ti.field(ti.i32, (n, cells.max_neighbours))
         self.n_lower = ti.field(ti.i32, n)
         self.n_upper = ti.field(ti.i32, n)
-        self.b = ti.field(real, n)
         self.r = ti.field(real, n)
         self.z = ti.field(real, n)
         self.d = ti.field(real, n)
         self.Ad = ti.field(real, n)
-        self.xh = ti.field(real, n)  # the one-kernel solver's split-system unknown
-        self.rows = ti.field(ti.i32, n)  # the one-kernel solver's unknown rows (list_unknown_rows)
-        self.t = ti.field(real, n)
+        # The one-kernel driver's system, numbered by unknown row (``rows`` holds their particles
+        # in index order, ``row_of`` the inverse, -1 for the others): vectors of the unknowns
+        # alone, and only the strict lower triangle L, rows one after another (row k's entries
+        # from lower_start[k]; columns are row numbers). The upper triangle is L^T, swept by
+        # scattering L's rows. Half the matrix, packed and walked in order, fits a core's L2
+        # cache, where the full rows at the neighbour list's stride did not.
+        self.rows = ti.field(ti.i32, n)
+        self.row_of = ti.field(ti.i32, n)
+        self.n_rows = ti.field(ti.i32, ())
+        self.lower_start = ti.field(ti.i32, n + 1)
+        # every unknown pair once: at most half of all list slots
+        capacity = max(1, n * cells.max_neighbours // 2)
+        self.lower = ti.field(real, capacity)
+        self.lower_col = ti.field(ti.i32, capacity)
+        self.k_diag = ti.field(real, n)
+        self.k_w_over_diag = ti.field(real, n)  # w / diag: the sweeps multiply, not divide
+        self.k_b = ti.field(real, n)
+        self.k_p = ti.field(real, n)  # the warm start
+        self.k_r = ti.field(real, n)
+        self.k_z = ti.field(real, n)
+        self.k_d = ti.field(real, n)
+        self.k_t = ti.field(real, n)
+        self.k_Ad = ti.field(real, n)
+        self.k_xh = ti.field(real, n)  # the split system's unknown
+        self.k_acc = ti.field(real, n)  # the scattered sums of a sweep with L^T; zero between sweeps
         self.sums = ti.Vector.field(3, real, ())
         self.last_iterations = 0
         self.last_residual = 0.0
@@ -89,45 +111,125 @@ class PressureSolver:
             rho = self.pt.rho[j]
         return rho
 
-    @ti.kernel
-    def assemble(self, dt: ti.template()):
+    @ti.func
+    def coupling(self, i, k, lap):
+        """c_ij of list pair k of particle i (0 where j carries no pressure)."""
+        j = self.cells.nbr[i, k]
+        c = 0.0
+        if takes_pressure(self.pt.kind[j]):
+            c = lap * self.mps.laplacian_weight(i, k) / self.pair_density(i, j)
+        return c
+
+    @ti.func
+    def stored(self, j, c):
+        """Whether a coupling c to j enters the matrix off the diagonal: j is unknown."""
+        return self.unknown[j] and c > 0
+
+    @ti.func
+    def mark_unknowns(self):
         for i in self.unknown:
             self.unknown[i] = 1 if takes_pressure(self.pt.kind[i]) and self.pt.surface[i] == 0 else 0
+
+    @ti.func
+    def source(self, i, dt):
+        inv_dt2 = 1.0 / (dt * dt)
+        b = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
+        if ti.static(self.source_form == "mixed"):
+            b -= self.mps.velocity_divergence(i) / dt
+        return b
+
+    def assemble(self, dt_field):
+        """The system of this step, in the storage the chosen driver reads."""
+        if self.one_kernel:
+            self.assemble_lower_triangle(dt_field)
+        else:
+            self.assemble_rows(dt_field)
+
+    @ti.kernel
+    def assemble_rows(self, dt: ti.template()):
+        """Full rows by particle, for the per-phase driver; rows that are not unknown read
+        diag 1, b 0 and hold p = 0."""
+        self.mark_unknowns()
         lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
-        inv_dt2 = 1.0 / (dt[None] * dt[None])
         for i in self.unknown:
             if self.unknown[i]:
-                diag = self.compressibility * inv_dt2
+                diag = self.compressibility / (dt[None] * dt[None])
                 lower = 0
                 upper = 0
                 last = self.cells.max_neighbours - 1
                 for k in range(self.cells.nbr_count[i]):
+                    c = self.coupling(i, k, lap)
+                    diag += c
                     j = self.cells.nbr[i, k]
-                    if takes_pressure(self.pt.kind[j]):
-                        c = lap * self.mps.laplacian_weight(i, k) / self.pair_density(i, j)
-                        diag += c
-                        if self.unknown[j] and c > 0:
-                            slot = lower
-                            if j < i:
-                                lower += 1
-                            else:
-                                slot = last - upper
-                                upper += 1
-                            self.off[i, slot] = -c
-                            self.col[i, slot] = j
+                    if self.stored(j, c):
+                        slot = lower
+                        if j < i:
+                            lower += 1
+                        else:
+                            slot = last - upper
+                            upper += 1
+                        self.off[i, slot] = -c
+                        self.col[i, slot] = j
                 self.n_lower[i] = lower
                 self.n_upper[i] = upper
                 self.diag[i] = diag
-                b = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
-                if ti.static(self.source == "mixed"):
-                    b -= self.mps.velocity_divergence(i) / dt[None]
-                self.b[i] = b
+                self.b[i] = self.source(i, dt[None])
             else:
                 self.diag[i] = 1.0
                 self.b[i] = 0.0
                 self.pt.p[i] = 0.0
                 self.n_lower[i] = 0
                 self.n_upper[i] = 0
+
+    @ti.kernel
+    def assemble_lower_triangle(self, dt: ti.template()):
+        """The unknowns' system by row number, for the one-kernel driver: L packed row after row
+        (a count, a serial scan over the rows, a fill that also takes the diagonal, the source
+        and the warm start). Every pass is deterministic: no atomics."""
+        self.mark_unknowns()
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            m = 0
+            for i in range(self.pt.n_particles):
+                self.row_of[i] = -1
+                if self.unknown[i]:
+                    self.rows[m] = i
+                    self.row_of[i] = m
+                    m += 1
+                else:
+                    self.pt.p[i] = 0.0
+            self.n_rows[None] = m
+        for k in range(self.n_rows[None]):
+            i = self.rows[k]
+            count = 0
+            for s in range(self.cells.nbr_count[i]):
+                j = self.cells.nbr[i, s]
+                # c_ij > 0 exactly where the Laplacian's weight is
+                count += ti.cast(j < i and self.stored(j, self.mps.laplacian_weight(i, s)), ti.i32)
+            self.lower_start[k + 1] = count
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            self.lower_start[0] = 0
+            for k in range(self.n_rows[None]):
+                self.lower_start[k + 1] += self.lower_start[k]
+        lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
+        for k in range(self.n_rows[None]):
+            i = self.rows[k]
+            diag = self.compressibility / (dt[None] * dt[None])
+            e = self.lower_start[k]
+            for s in range(self.cells.nbr_count[i]):
+                c = self.coupling(i, s, lap)
+                diag += c
+                j = self.cells.nbr[i, s]
+                if j < i and self.stored(j, c):
+                    self.lower[e] = -c
+                    self.lower_col[e] = self.row_of[j]
+                    e += 1
+            self.k_diag[k] = diag
+            self.k_w_over_diag[k] = SSOR_OMEGA / diag
+            self.k_b[k] = self.source(i, dt[None])
+            self.k_p[k] = self.pt.p[i]
+            self.k_acc[k] = 0.0
 
     @ti.func
     def lower_times(self, i, v: ti.template()):
@@ -140,26 +242,16 @@ class PressureSolver:
 
     @ti.func
     def partial_row_times(self, i, v: ti.template(), first, end):
-        """sum of off[i, k] v[col[i, k]] over first <= k < end, in two interleaved partial sums:
-        one running sum is a chain of dependent multiply-adds, and in the serial sweeps that
-        chain's latency, not the arithmetic, set the pace."""
-        s0 = 0.0
-        s1 = 0.0
-        k = first
-        while k + 1 < end:
-            s0 += self.off[i, k] * v[self.col[i, k]]
-            s1 += self.off[i, k + 1] * v[self.col[i, k + 1]]
-            k += 2
-        if k < end:
-            s0 += self.off[i, k] * v[self.col[i, k]]
-        return s0 + s1
+        s = 0.0
+        for k in range(first, end):
+            s += self.off[i, k] * v[self.col[i, k]]
+        return s
 
     @ti.func
     def row_times(self, i, v: ti.template()):
         return self.diag[i] * v[i] + self.lower_times(i, v) + self.upper_times(i, v)
 
-    # Per-particle pieces of CG shared by both drivers below (Jacobi-preconditioned where z is
-    # formed row by row).
+    # Per-particle pieces of the per-phase driver's CG (Jacobi-preconditioned).
     @ti.func
     def start_row(self, i):
         """r = b - A p, z = M^-1 r, d = z; returns (r.z, r.r) of the row."""
@@ -186,27 +278,42 @@ class PressureSolver:
         self.z[i] = z
         return ti.Vector([r * z, r * r])
 
+    # The one-kernel driver's sweeps, on row numbers. ``lower_sum`` gathers row k of L against
+    # v in two interleaved partial sums: one running sum is a chain of dependent multiply-adds,
+    # and in a serial sweep that chain's latency, not the arithmetic, sets the pace.
     @ti.func
-    def forward_row(self, i, rhs, v: ti.template()):
-        """Row i of v = (D/w + L)^-1 rhs, the rows before i already swept into v."""
-        return (rhs - self.lower_times(i, v)) * SSOR_OMEGA / self.diag[i]
+    def lower_sum(self, k, v: ti.template()):
+        s0 = 0.0
+        s1 = 0.0
+        e = self.lower_start[k]
+        end = self.lower_start[k + 1]
+        while e + 1 < end:
+            s0 += self.lower[e] * v[self.lower_col[e]]
+            s1 += self.lower[e + 1] * v[self.lower_col[e + 1]]
+            e += 2
+        if e < end:
+            s0 += self.lower[e] * v[self.lower_col[e]]
+        return s0 + s1
 
     @ti.func
-    def backward_row(self, i, rhs, v: ti.template()):
-        """Row i of v = (D/w + U)^-1 rhs, the rows after i already swept into v."""
-        return (rhs - self.upper_times(i, v)) * SSOR_OMEGA / self.diag[i]
+    def scatter_lower(self, k, value, acc: ti.template()):
+        """acc[j] += L[k, j] value for the columns j of row k: row k's share of (L^T v)."""
+        for e in range(self.lower_start[k], self.lower_start[k + 1]):
+            acc[self.lower_col[e]] += self.lower[e] * value
 
     @ti.func
-    def list_unknown_rows(self) -> ti.i32:
-        """The unknown rows in index order into ``rows``; returns their count. The other rows
-        (dummies, free surface: a third to a half of the store) hold p = 0 and stay zero in every
-        vector of the split system, so the serial solve visits only these."""
-        m = 0
-        for i in range(self.pt.n_particles):
-            if self.unknown[i]:
-                self.rows[m] = i
-                m += 1
-        return m
+    def forward_row(self, k, rhs, v: ti.template()):
+        """Row k of v = (D/w + L)^-1 rhs, the rows before k already swept into v."""
+        return (rhs - self.lower_sum(k, v)) * self.k_w_over_diag[k]
+
+    @ti.func
+    def backward_row(self, k, rhs):
+        """Row k of v = (D/w + L^T)^-1 rhs, the rows after k already swept and scattered into
+        k_acc (left zero); scatters row k's value on."""
+        v = (rhs - self.k_acc[k]) * self.k_w_over_diag[k]
+        self.k_acc[k] = 0.0
+        self.scatter_lower(k, v, self.k_acc)
+        return v
 
     # Driver 1: the whole CG inside one kernel, serial, SSOR-preconditioned. On a CPU with up to
     # ~10^4 unknowns a kernel launch costs as much as an iteration's arithmetic, so one launch per
@@ -222,67 +329,67 @@ class PressureSolver:
         out = ti.Vector([0.0, 0.0, 0.0])
         ti.loop_config(serialize=True)
         for _ in range(1):
-            n = self.list_unknown_rows()
+            n = self.n_rows[None]
             w = SSOR_OMEGA
             scale = (2.0 - w) / w / w  # N^-1 = (2 - w)/w D/w: the split system's preconditioner
-            # r = (D/w + L)^-1 (b - A p) and t = (D/w + L)^-1 b in one forward pass (row i's raw
-            # residual needs only p), with z = d = N^-1 r and the three dot products
+            # L^T p into k_acc; then r = (D/w + L)^-1 (b - A p) and t = (D/w + L)^-1 b in one
+            # forward pass (row k's raw residual needs only p), with z = d = N^-1 r and the
+            # three dot products
+            for k in range(n):
+                self.scatter_lower(k, self.k_p[k], self.k_acc)
             bb = 0.0
             rz = 0.0
             rr = 0.0
             for k in range(n):
-                i = self.rows[k]
-                raw = self.b[i] - self.row_times(i, self.pt.p)
-                r = self.forward_row(i, raw, self.r)
-                self.r[i] = r
-                t = self.forward_row(i, self.b[i], self.t)
-                self.t[i] = t
-                self.xh[i] = 0.0
-                z = scale * self.diag[i] * r
-                self.z[i] = z
-                self.d[i] = z
+                raw = self.k_b[k] - self.k_diag[k] * self.k_p[k] - self.lower_sum(k, self.k_p) - self.k_acc[k]
+                self.k_acc[k] = 0.0
+                r = self.forward_row(k, raw, self.k_r)
+                self.k_r[k] = r
+                t = self.forward_row(k, self.k_b[k], self.k_t)
+                self.k_t[k] = t
+                self.k_xh[k] = 0.0
+                z = scale * self.k_diag[k] * r
+                self.k_z[k] = z
+                self.k_d[k] = z
                 bb += t * t
                 rz += r * z
                 rr += r * r
             target = tol * tol * ti.max(bb, 1e-300)
             it = 0
-            beta = 0.0  # d = z + beta d is folded into the next backward sweep's visit of row i
+            beta = 0.0  # d = z + beta d is folded into the next backward sweep's visit of row k
             while rr > target and it < max_iterations:
                 # t = (D/w + U)^-1 d, then Ad = t + (D/w + L)^-1 (d + (1 - 2/w) D t): the split
                 # system's product, with d's update and Ad's two terms folded into the sweeps
-                for k in range(n):
-                    i = self.rows[n - 1 - k]
-                    di = self.z[i] + beta * self.d[i]
-                    self.d[i] = di
-                    self.t[i] = self.backward_row(i, di, self.t)
+                for q in range(n):
+                    k = n - 1 - q
+                    dk = self.k_z[k] + beta * self.k_d[k]
+                    self.k_d[k] = dk
+                    self.k_t[k] = self.backward_row(k, dk)
                 dad = 0.0
                 for k in range(n):
-                    i = self.rows[k]
-                    v = self.d[i] + (1.0 - 2.0 / w) * self.diag[i] * self.t[i]
-                    self.Ad[i] = self.forward_row(i, v, self.Ad)
-                    dad += self.d[i] * (self.Ad[i] + self.t[i])
+                    v = self.k_d[k] + (1.0 - 2.0 / w) * self.k_diag[k] * self.k_t[k]
+                    self.k_Ad[k] = self.forward_row(k, v, self.k_Ad)
+                    dad += self.k_d[k] * (self.k_Ad[k] + self.k_t[k])
                 if dad <= 0:
                     break
                 alpha = rz / dad
                 rr = 0.0
                 rz_new = 0.0
                 for k in range(n):
-                    i = self.rows[k]
-                    self.xh[i] += alpha * self.d[i]
-                    r = self.r[i] - alpha * (self.Ad[i] + self.t[i])
-                    self.r[i] = r
+                    self.k_xh[k] += alpha * self.k_d[k]
+                    r = self.k_r[k] - alpha * (self.k_Ad[k] + self.k_t[k])
+                    self.k_r[k] = r
                     rr += r * r
-                    z = scale * self.diag[i] * r
-                    self.z[i] = z
+                    z = scale * self.k_diag[k] * r
+                    self.k_z[k] = z
                     rz_new += r * z
                 it += 1
                 beta = rz_new / rz
                 rz = rz_new
             # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
-            for k in range(n):
-                i = self.rows[n - 1 - k]
-                self.t[i] = self.backward_row(i, self.xh[i], self.t)
-                self.pt.p[i] += self.t[i]
+            for q in range(n):
+                k = n - 1 - q
+                self.pt.p[self.rows[k]] = self.k_p[k] + self.backward_row(k, self.k_xh[k])
             out = ti.Vector([it, rr, bb])
         return out
 

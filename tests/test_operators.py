@@ -69,7 +69,7 @@ def test_pressure_matrix_laplacian_of_quadratic_field(precision):
     x = sim.layout.x
     sim.mps.compute_number_density(sim.scene.solver.surface_beta)
     ps = sim.pressure
-    ps.assemble(sim.dt)
+    ps.assemble_rows(sim.dt)  # the matrix by particle, as the per-phase driver reads it
     phi = x[:, 0] ** 2 + 2 * x[:, 1] ** 2  # lap = 6
     ps.d.from_numpy(phi.astype(ps.d.to_numpy().dtype))
     ps.apply_matrix()
@@ -89,7 +89,7 @@ def test_mixed_source_is_minus_the_divergence_of_a_linear_field(precision):
     dtype = sim.particles.v.to_numpy().dtype
     sim.particles.v.from_numpy((x @ A.T).astype(dtype))
     sim.mps.compute_number_density(sim.scene.solver.surface_beta)
-    sim.pressure.assemble(sim.dt)
+    sim.pressure.assemble_rows(sim.dt)  # the source by particle
     div = -sim.pressure.b.to_numpy().astype(np.float64)[interior(sim)]
     err = np.abs(div - np.trace(A)).max() / np.trace(A)
     assert err < 1e-4, f"divergence off by {100 * err:.4f} %"
