@@ -1,11 +1,11 @@
 """The paper's experiment (its figs. 4 and 5) at the default settings, from packings computed
-afresh (each test session has its own cache), on one thread: bit-for-bit what docs/validation.md
-reports.
+afresh (each test session has its own cache), on one thread: bit-for-bit repeatable on one host
+(another CPU rounds differently, and the chaotic piles then differ in detail).
 
 What the paper found, asserted here: the first wave at the gauge is highest for sediment fluid
 alone, lower for each mixture (on average over three piles of each: one pile's crest is chaotic),
 lowest for cobbles alone; the cobbles' deposit lies nearer the toe than the sediment fluid's,
-which runs further offshore. And in every scene: no particle leaves the tank, no NaN, every clast
+which runs further offshore (over the same three piles). And in every scene: no particle leaves the tank, no NaN, every clast
 keeps its particles and its shape; the simulated wave height is within a factor 2.5 of Heller &
 Hager's estimate from the slide at entry.
 
@@ -69,16 +69,17 @@ def test_every_slide_with_sediment_fluid_makes_a_higher_first_wave_than_cobbles_
 
 
 @pytest.fixture(scope="session")
-def first_crests_over_piles(ranking_runs):
+def summaries_over_piles(ranking_runs):
+    """The 2 s summaries of the session's pile and of PILE_SEEDS' piles, per slide the
+    comparisons over piles need."""
     root, runs = ranking_runs
-    return {name: [crest(runs[name][1])] + [crest(run_landslide(root, name, RANKING_DURATION, seed)[1])
-                                            for seed in PILE_SEEDS]
-            for name in WITH_SEDIMENT_FLUID}
+    return {name: [runs[name][1]] + [run_landslide(root, name, RANKING_DURATION, seed)[1] for seed in PILE_SEEDS]
+            for name in WITH_SEDIMENT_FLUID + ("cobbles",)}
 
 
 @pytest.mark.parametrize("mixture", ["sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel"])
-def test_sediment_fluid_alone_makes_a_higher_first_wave_than_the_mixture(first_crests_over_piles, mixture):
-    crests = first_crests_over_piles
+def test_sediment_fluid_alone_makes_a_higher_first_wave_than_the_mixture(summaries_over_piles, mixture):
+    crests = {name: [crest(s) for s in summaries_over_piles[name]] for name in ("sediment_fluid", mixture)}
     assert np.mean(crests["sediment_fluid"]) > np.mean(crests[mixture]), crests
 
 
@@ -163,20 +164,26 @@ def test_five_second_landslide_invariants_and_its_first_2_s_crest(full_runs, nam
     assert crest_from_gauges_csv(folder, until=RANKING_DURATION) == pytest.approx(crest(summary), rel=1e-6)
 
 
-def assert_cobbles_nearer_the_toe(runs):
-    cobbles = runs["cobbles"][1]["deposit"]
-    fluid = runs["sediment_fluid"][1]["deposit"]
-    assert abs(cobbles["centroid_m"][0]) < abs(fluid["centroid_m"][0]), (cobbles, fluid)
-    assert fluid["x_max_m"] > cobbles["x_max_m"]
+def assert_cobbles_nearer_the_toe(cobbles, fluid):
+    """``cobbles``, ``fluid``: the deposits of each slide's piles. On average over them the
+    cobbles' centroid is nearer the toe (x = 0) and every sediment fluid deposit reaches further
+    offshore than every cobble deposit. One pile's 2 s centroid is a chaotic sample: the same
+    code has given the cobbles -0.19 m on one host and -0.44 m (part of the pile still up the
+    slope) on another, whose CPU rounds differently."""
+    centroid = {name: np.mean([abs(d["centroid_m"][0]) for d in deposits])
+                for name, deposits in (("cobbles", cobbles), ("fluid", fluid))}
+    assert centroid["cobbles"] < centroid["fluid"], (cobbles, fluid)
+    assert min(d["x_max_m"] for d in fluid) > max(d["x_max_m"] for d in cobbles), (cobbles, fluid)
 
 
-def test_at_2_s_cobbles_stay_near_the_toe_and_sediment_fluid_has_run_offshore(ranking_runs):
-    assert_cobbles_nearer_the_toe(ranking_runs[1])
+def test_at_2_s_cobbles_stay_near_the_toe_and_sediment_fluid_has_run_offshore(summaries_over_piles):
+    deposits = {name: [s["deposit"] for s in summaries_over_piles[name]] for name in ("cobbles", "sediment_fluid")}
+    assert_cobbles_nearer_the_toe(deposits["cobbles"], deposits["sediment_fluid"])
 
 
 @pytest.mark.slow
 def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(full_runs):
-    assert_cobbles_nearer_the_toe(full_runs)
+    assert_cobbles_nearer_the_toe([full_runs["cobbles"][1]["deposit"]], [full_runs["sediment_fluid"][1]["deposit"]])
 
 
 @pytest.mark.slow
