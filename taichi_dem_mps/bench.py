@@ -18,10 +18,10 @@ from pathlib import Path
 
 from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
-from .failures import SimulationFailure
+from .failures import BackendMissing, SimulationFailure
 from .outputs import REPO_RENDERS
 from .solver import Simulation, StageProfile
-from .speed import bench_speed
+from .speed import GPU_SPACINGS, bench_gpu, bench_speed
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 
 
@@ -154,12 +154,22 @@ def main(argv=None):
     speed.add_argument("--full", action="store_true", help="also the paper preset and l0 = 0.0025 m (long)")
     speed.add_argument("--cases", nargs="+", metavar="WORD", help="only the cases whose name holds a WORD "
                                                                    "(e.g. landslide, 'l0 = 0.005', start-up)")
+    gpu = sub.add_parser("gpu", help="the dam break and the landslide on a GPU at l0 = 0.01 to 0.00125 m: "
+                                     "particle-steps per second and the largest size that runs (speed.py)")
+    gpu.add_argument("--arch", choices=("cuda", "vulkan"), default="cuda")
+    gpu.add_argument("--l0", type=float, nargs="+", default=list(GPU_SPACINGS), help="spacings, coarse to fine (m)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if args.what == "presets":
         check_seeds(presets, args.seeds)
     if args.what == "speed":
         return bench_speed(args)
-    {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
+    try:
+        if args.what == "gpu":
+            return bench_gpu(args)
+        {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
+    except BackendMissing as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 4
     return 0
 
 

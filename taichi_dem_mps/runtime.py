@@ -4,6 +4,8 @@ import os
 
 import taichi as ti
 
+from .failures import BackendMissing
+
 ARCHES = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
 
@@ -32,6 +34,10 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
     if threads is not None and arch == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     ti.init(**kwargs)
+    if ti.lang.impl.current_cfg().arch != ARCHES[arch] and arch != "cpu":
+        ti.reset()
+        raise BackendMissing(f"no {arch.upper()} device: Taichi could not start the {arch} backend on this "
+                             f"machine; use --arch cpu")
     _current = key
     return real
 

@@ -18,7 +18,7 @@ import time
 
 from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
-from .failures import SimulationFailure
+from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
 from .interrupts import Interrupted, StopOnSignal
 from .outputs import (CACHE_DIR, CHECKPOINTS, Stopped, partial_folder, prepare_work_folder, publish,
@@ -28,7 +28,7 @@ from .summary import format_profile, report_series, run_summary, snapshot_entrie
 from .vulkan import VulkanMissing
 
 EXIT_BAD_INPUT = 2  # a bad flag, scene file or output folder: nothing was run
-EXIT_NO_VULKAN = 4  # --renderer ggui without a Vulkan device (the sandbox's no-window status)
+EXIT_NO_DEVICE = 4  # --renderer ggui without a Vulkan device (the sandbox's no-window status), or an --arch without its device
 
 
 def main(argv=None):
@@ -41,7 +41,10 @@ def main(argv=None):
         return EXIT_BAD_INPUT
     except VulkanMissing as err:
         print(err, file=sys.stderr)
-        return EXIT_NO_VULKAN
+        return EXIT_NO_DEVICE
+    except BackendMissing as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_NO_DEVICE
     except Stopped as err:
         print(err, file=sys.stderr)
         if err.resumable:

@@ -152,3 +152,59 @@ def print_profile(summary):
     print(f"\n# stages of {summary['scene']} ({summary['steps']} steps, "
           f"{summary['pressure_iterations_per_step']:.1f} CG iterations a step), this tree:")
     print(format_profile(summary["stage_profile"], summary["wall_time_s"]))
+
+
+# GPU readiness: each scene at each spacing on the device, for as many steps as give a steady
+# figure without a long run (the landslide first settles its pile at that spacing).
+GPU_SPACINGS = (0.01, 0.005, 0.0025, 0.00125)  # m
+GPU_SCENES = (("dam_break", "0.1"), (LANDSLIDE, "0.2"))  # (scene, simulated seconds)
+GPU_TIMEOUT_S = 1800  # a case that takes longer is reported as too slow, and the finer ones skipped
+
+
+def check_device(arch):
+    """Raises failures.BackendMissing unless Taichi starts on ``arch`` here."""
+    from . import runtime
+    runtime.init(arch)
+    runtime.reset()
+
+
+def gpu_case(tree, scene, duration, l0, arch, work):
+    """One run on the device: (particles, steps, particle-steps per second) or the reason it
+    did not finish."""
+    out = work / f"{scene}-{l0:g}"
+    cmd = [sys.executable, "-m", "taichi_dem_mps.scene", scene, "--l0", f"{l0:g}", "--duration", duration,
+           "--arch", arch, "--out", str(out), "--force", "--no-video", "--quiet", "--cache", str(work / "cache")]
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    try:
+        done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=GPU_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return None, f"over {GPU_TIMEOUT_S} s"
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["(no message)"])[-1]
+        return None, f"exit {done.returncode}: {last[:160]}"
+    summary = json.loads((out / "summary.json").read_text())
+    particles = sum(summary["particles"].values())
+    return (particles, summary["steps"], particles * summary["steps"] / summary["wall_time_s"]), "ok"
+
+
+def bench_gpu(args):
+    """Each GPU scene at each spacing on ``args.arch``: particle-steps per second and the largest
+    size that ran. Refuses at once where the device is missing."""
+    from .bench import machine
+    from .tradeoff import markdown_row
+    check_device(args.arch)  # failures.BackendMissing: bench.main says so, exit 4
+    print(f"# bench gpu on {args.arch}, machine: {machine()}")
+    print(markdown_row(["scene", "l0 (m)", "particles", "steps", "particle-steps/s", "status"]))
+    print(markdown_row(["---"] * 6), flush=True)
+    with tempfile.TemporaryDirectory(prefix="tdm-gpu-") as tmp:
+        for scene, duration in GPU_SCENES:
+            largest = None
+            for l0 in args.l0:
+                figures, status = gpu_case(TREE, scene, duration, l0, args.arch, Path(tmp))
+                n, steps, rate = figures if figures else ("", "", None)
+                print(markdown_row([scene, f"{l0:g}", n, steps, f"{rate:.3g}" if rate else "", status]), flush=True)
+                if figures is None:
+                    break  # a finer spacing needs more of what this one lacked
+                largest = n
+            print(f"# {scene}: largest that ran: {largest or 'none'} particles", flush=True)
+    return 0

@@ -1,6 +1,7 @@
 """A scene the program cannot run stops with one clear message naming the key, exit code 2,
 no traceback, and nothing written."""
 
+import os
 import re
 import subprocess
 import sys
@@ -101,3 +102,17 @@ def test_overlapping_bodies_are_refused(tmp_path):
     path.write_text(text)
     out = tmp_path / "out"
     assert_refused(run_cli(path, "--out", out), "bodies[1]: overlaps bodies[0]", out)
+
+
+def test_an_arch_without_its_device_is_refused_not_replaced_by_the_cpu(tmp_path):
+    """Taichi falls back to the CPU by itself when CUDA cannot start; the run must not then go
+    on calling itself a CUDA run. CUDA_VISIBLE_DEVICES="" hides any GPU, so this holds on every
+    machine."""
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", "dam_break", "--arch", "cuda",
+                           "--duration", "0.01", "--no-video", "--out", str(out)],
+                          capture_output=True, text=True, env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+    assert proc.returncode == 4, proc.stderr
+    assert "no CUDA device" in proc.stderr and "--arch cpu" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() and not list(tmp_path.glob(".*partial"))

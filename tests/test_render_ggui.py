@@ -22,7 +22,7 @@ from taichi_dem_mps import runtime
 from taichi_dem_mps.particles import DUMMY, SEDIMENT, WALL, WATER
 from taichi_dem_mps.render import BACKGROUND, KIND_COLORS, body_color, render_frame, viewport_for
 from taichi_dem_mps.render_ggui import GGUIDiscs
-from taichi_dem_mps.scene import EXIT_NO_VULKAN
+from taichi_dem_mps.scene import EXIT_NO_DEVICE
 
 from test_render import BODY_ID, L0, SIZE, VIEW, _scene
 
@@ -142,7 +142,7 @@ def test_without_vulkan_a_ggui_run_says_what_to_install_and_writes_nothing(tmp_p
     nowhere = "/nonexistent/icd.json"  # the Vulkan loader finds no driver
     env = {**_env_without_display(), "VK_ICD_FILENAMES": nowhere, "VK_DRIVER_FILES": nowhere}
     result = _run_scene(tmp_path / "out", "ggui", env)
-    assert result.returncode == EXIT_NO_VULKAN
+    assert result.returncode == EXIT_NO_DEVICE
     errors = result.stderr.strip().splitlines()
     assert len(errors) == 1 and errors[0].startswith("error: ")
     assert "apt-get install mesa-vulkan-drivers" in errors[0] and "--renderer numpy" in errors[0]

@@ -34,3 +34,14 @@ def test_pairs_must_be_positive():
     with pytest.raises(SystemExit) as stop:
         bench.main(["speed", "--pairs", "0"])
     assert stop.value.code == 2
+
+
+def test_bench_gpu_without_a_cuda_device_says_so_and_runs_nothing():
+    import os
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.bench", "gpu"], capture_output=True, text=True,
+                          env={**os.environ, "CUDA_VISIBLE_DEVICES": ""}, timeout=120)
+    assert proc.returncode == 4, proc.stderr
+    assert "no CUDA device" in proc.stderr and "Traceback" not in proc.stderr
+    assert "particle-steps" not in proc.stdout
