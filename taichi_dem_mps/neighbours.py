@@ -47,6 +47,8 @@ class CellList:
         # candidate past a full list there
         self.nbr = ti.field(ti.i32, (n, self.max_neighbours + 1))
         self.nbr_count = ti.field(ti.i32, n)
+        # entries j < i in i's list: the room the pressure solve packs row i's lower triangle in
+        self.n_before = ti.field(ti.i32, n)
         self.overflow = ti.field(ti.i32, ())
         # Pairs closer than close_radius are rare; flagging them while the distances are at hand
         # lets the collision stage skip every other particle.
@@ -93,6 +95,7 @@ class CellList:
         spare = self.max_neighbours
         for i in self.nbr_count:
             count = 0
+            before = 0
             close = 0
             if takes_pressure(self.particles.kind[i]):
                 xi = self.particles.x[i]
@@ -113,11 +116,13 @@ class CellList:
                             taken = ti.cast(dd < r2, ti.i32) & ti.cast(j != i, ti.i32)
                             self.nbr[i, ti.min(count, spare)] = j
                             count += taken
+                            before += taken & ti.cast(j < i, ti.i32)
                             close |= taken & ti.cast(dd < close2, ti.i32)
             if count > self.max_neighbours:
                 ti.atomic_max(self.overflow[None], count)
                 count = self.max_neighbours
             self.nbr_count[i] = count
+            self.n_before[i] = ti.min(before, count)
             self.has_close[i] = close
 
     def build(self):

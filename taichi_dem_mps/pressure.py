@@ -72,17 +72,22 @@ class PressureSolver:
         # The one-kernel driver's system, numbered by unknown row (``rows`` holds their particles
         # in index order, ``row_of`` the inverse, -1 for the others): vectors of the unknowns
         # alone, and only the strict lower triangle L, rows one after another (row k's entries
-        # from lower_start[k]; columns are row numbers). The upper triangle is L^T, swept by
+        # from lower_start[k] to lower_end[k]; columns are row numbers). The upper triangle is L^T, swept by
         # scattering L's rows. Half the matrix, packed and walked in order, fits a core's L2
         # cache, where the full rows at the neighbour list's stride did not.
         self.rows = ti.field(ti.i32, n)
         self.row_of = ti.field(ti.i32, n)
         self.n_rows = ti.field(ti.i32, ())
-        self.lower_start = ti.field(ti.i32, n + 1)
-        # every unknown pair once: at most half of all list slots
-        capacity = max(1, n * cells.max_neighbours // 2)
-        self.lower = ti.field(real, capacity)
-        self.lower_col = ti.field(ti.i32, capacity)
+        self.lower_start = ti.field(ti.i32, n)
+        self.lower_end = ti.field(ti.i32, n)
+        # Row k's room is its list's entries before it (cells.n_before), a few more than it
+        # stores (dummies, the free surface). Half of all list slots: each pair of list holders
+        # takes one place; a row of pairs with dummies, at a wall, takes its share of the other
+        # half. assemble_lower_triangle checks.
+        self.capacity = max(1, n * cells.max_neighbours // 2)
+        self.lower = ti.field(real, self.capacity)
+        self.lower_col = ti.field(ti.i32, self.capacity)
+        self.lower_needed = ti.field(ti.i32, ())
         self.k_diag = ti.field(real, n)
         self.k_w_over_diag = ti.field(real, n)  # w / diag: the sweeps multiply, not divide
         self.k_b = ti.field(real, n)
@@ -183,35 +188,26 @@ class PressureSolver:
 
     @ti.kernel
     def assemble_lower_triangle(self, dt: ti.template()):
-        """The unknowns' system by row number, for the one-kernel driver: L packed row after row
-        (a count, a serial scan over the rows, a fill that also takes the diagonal, the source
-        and the warm start). Every pass is deterministic: no atomics."""
+        """The unknowns' system by row number, for the one-kernel driver: a serial pass numbers
+        the rows and gives each its room in L, then L is packed row after row with the diagonal,
+        the source and the warm start. Every pass is deterministic: no atomics."""
         self.mark_unknowns()
         ti.loop_config(serialize=True)
         for _ in range(1):
             m = 0
+            start = 0
             for i in range(self.pt.n_particles):
                 self.row_of[i] = -1
                 if self.unknown[i]:
                     self.rows[m] = i
                     self.row_of[i] = m
+                    self.lower_start[m] = start
+                    start += self.cells.n_before[i]
                     m += 1
                 else:
                     self.pt.p[i] = 0.0
-            self.n_rows[None] = m
-        for k in range(self.n_rows[None]):
-            i = self.rows[k]
-            count = 0
-            for s in range(self.cells.nbr_count[i]):
-                j = self.cells.nbr[i, s]
-                # c_ij > 0 exactly where the Laplacian's weight is
-                count += ti.cast(j < i and self.stored(j, self.mps.laplacian_weight(i, s)), ti.i32)
-            self.lower_start[k + 1] = count
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            self.lower_start[0] = 0
-            for k in range(self.n_rows[None]):
-                self.lower_start[k + 1] += self.lower_start[k]
+            self.lower_needed[None] = start
+            self.n_rows[None] = m if start <= self.capacity else 0  # solve() raises on the overflow
         lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
         for k in range(self.n_rows[None]):
             i = self.rows[k]
@@ -225,6 +221,7 @@ class PressureSolver:
                     self.lower[e] = -c
                     self.lower_col[e] = self.row_of[j]
                     e += 1
+            self.lower_end[k] = e
             self.k_diag[k] = diag
             self.k_w_over_diag[k] = SSOR_OMEGA / diag
             self.k_b[k] = self.source(i, dt[None])
@@ -286,7 +283,7 @@ class PressureSolver:
         s0 = 0.0
         s1 = 0.0
         e = self.lower_start[k]
-        end = self.lower_start[k + 1]
+        end = self.lower_end[k]
         while e + 1 < end:
             s0 += self.lower[e] * v[self.lower_col[e]]
             s1 += self.lower[e + 1] * v[self.lower_col[e + 1]]
@@ -298,7 +295,7 @@ class PressureSolver:
     @ti.func
     def scatter_lower(self, k, value, acc: ti.template()):
         """acc[j] += L[k, j] value for the columns j of row k: row k's share of (L^T v)."""
-        for e in range(self.lower_start[k], self.lower_start[k + 1]):
+        for e in range(self.lower_start[k], self.lower_end[k]):
             acc[self.lower_col[e]] += self.lower[e] * value
 
     @ti.func
@@ -446,6 +443,10 @@ class PressureSolver:
         """Assemble and solve; returns the iteration count. Raises PressureSolveError if CG
         does not reach the tolerance (relative to |b|) within max_iterations."""
         self.assemble(dt_field)
+        if self.one_kernel and self.lower_needed[None] > self.capacity:
+            raise PressureSolveError(
+                f"the pressure matrix needs {self.lower_needed[None]} entries, more than the "
+                f"{self.capacity} it was given: particles are packed far denser than the lattice")
         if self.one_kernel:
             it, rr, bb = self.solve_in_one_kernel(self.max_iterations, self.tolerance)
             it = int(it)
