@@ -88,6 +88,7 @@ class PressureSolver:
         self.lower = ti.field(real, self.capacity)
         self.lower_col = ti.field(ti.i32, self.capacity)
         self.lower_needed = ti.field(ti.i32, ())
+        self.outcome = ti.Vector.field(4, ti.f64, ())
         self.k_diag = ti.field(real, n)
         self.k_w_over_diag = ti.field(real, n)  # w / diag: the sweeps multiply, not divide
         self.k_b = ti.field(real, n)
@@ -322,8 +323,9 @@ class PressureSolver:
     # The warm start enters as the correction to the last pressure; the residual tested is the
     # split system's, relative to (D/w + L)^-1 b.
     @ti.kernel
-    def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64) -> ti.types.vector(3, ti.f64):
-        out = ti.Vector([0.0, 0.0, 0.0])
+    def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64):
+        """Leaves (iterations, r.r, b.b, entries L needed) in ``outcome``; negative pressures are
+        clipped to 0 as p is written (SPEC 5.4)."""
         ti.loop_config(serialize=True)
         for _ in range(1):
             n = self.n_rows[None]
@@ -386,9 +388,8 @@ class PressureSolver:
             # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
             for q in range(n):
                 k = n - 1 - q
-                self.pt.p[self.rows[k]] = self.k_p[k] + self.backward_row(k, self.k_xh[k])
-            out = ti.Vector([it, rr, bb])
-        return out
+                self.pt.p[self.rows[k]] = ti.max(self.k_p[k] + self.backward_row(k, self.k_xh[k]), 0.0)
+            self.outcome[None] = ti.Vector([it, rr, bb, self.lower_needed[None]])
 
     # Driver 2: one parallel kernel per CG phase, for GPUs and large particle counts.
     @ti.kernel
@@ -443,13 +444,14 @@ class PressureSolver:
         """Assemble and solve; returns the iteration count. Raises PressureSolveError if CG
         does not reach the tolerance (relative to |b|) within max_iterations."""
         self.assemble(dt_field)
-        if self.one_kernel and self.lower_needed[None] > self.capacity:
-            raise PressureSolveError(
-                f"the pressure matrix needs {self.lower_needed[None]} entries, more than the "
-                f"{self.capacity} it was given: particles are packed far denser than the lattice")
         if self.one_kernel:
-            it, rr, bb = self.solve_in_one_kernel(self.max_iterations, self.tolerance)
+            self.solve_in_one_kernel(self.max_iterations, self.tolerance)
+            it, rr, bb, needed = self.outcome[None]  # one read: a vector return costs ~4x more
             it = int(it)
+            if needed > self.capacity:
+                raise PressureSolveError(
+                    f"the pressure matrix needs {int(needed)} entries, more than the {self.capacity} "
+                    f"it was given: particles are packed far denser than the lattice")
         else:
             it, rr, bb = self.solve_with_kernel_per_phase()
         self.last_iterations = it
@@ -458,7 +460,8 @@ class PressureSolver:
             raise PressureSolveError(
                 f"pressure solve did not converge: relative residual {self.last_residual:.3g} "
                 f"after {it} iterations (tolerance {self.tolerance:g})")
-        self.clip_negative_pressure()
+        if not self.one_kernel:  # the one-kernel driver clips as it writes p
+            self.clip_negative_pressure()
         return it
 
 
