@@ -8,6 +8,7 @@ from which ``--resume`` continues.
 
 import csv
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,12 +23,21 @@ EXIT_FAILED = 3  # a simulation failure: the same scene would fail again, so no 
 
 
 def result_folder(scene, args):
-    """The folder a run's results end up in (--out, or renders/NAME/); refused if it exists
-    and --force was not given, before anything is built or written."""
+    """The folder a run's results end up in (--out, or renders/NAME/). Refused before anything
+    is built: a file in its place (--force replaces folders only), a folder that exists without
+    --force, and a parent that cannot be made or written in (a read-only disk, no permission):
+    otherwise a whole run would end in a traceback at its first write."""
     target = args.out if args.out is not None else REPO_RENDERS / scene.name
+    if target.exists() and not target.is_dir():
+        raise ConfigError(f"--out: {target} is a file, not a folder; name a folder or a path that does not exist")
     if target.exists() and not args.force:
         raise ConfigError(f"--out: {target} already exists; pass --force to replace it")
-    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=target.parent):
+            pass
+    except OSError as err:
+        raise ConfigError(f"--out: cannot write in {target.parent}: {err.strerror or err}") from None
     return target
 
 

@@ -30,6 +30,9 @@ def run_summary(sim, args, timing, resumed_from, packing):
         "particles": sim.counts(),
         "tank": {"lower": list(sim.layout.lower), "upper": list(sim.layout.upper)},
         "steps": sim.steps,
+        # The run ends with the first step that reaches the duration, up to one step past it:
+        # steps are never shortened to land on it (solver.Simulation.advance_to says why).
+        "duration_s": scene.duration,
         "simulated_time_s": sim.t,
         **timing,
         "resumed_from_s": resumed_from,

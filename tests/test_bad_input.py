@@ -116,3 +116,20 @@ def test_an_arch_without_its_device_is_refused_not_replaced_by_the_cpu(tmp_path)
     assert "no CUDA device" in proc.stderr and "--arch cpu" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists() and not list(tmp_path.glob(".*partial"))
+
+
+def test_out_naming_a_file_is_refused_before_the_run_even_with_force(tmp_path):
+    existing = tmp_path / "notes.txt"
+    existing.write_text("keep me")
+    proc = run_cli("drop_test", "--out", existing, "--force", "--duration", "0.01", "--no-video")
+    assert proc.returncode == 2, proc.stderr
+    assert "is a file, not a folder" in proc.stderr and "Traceback" not in proc.stderr
+    assert existing.read_text() == "keep me"
+    assert not list(tmp_path.glob(".*partial"))
+
+
+def test_out_where_nothing_can_be_written_is_refused_before_the_run(tmp_path):
+    """/proc takes no new folders, for root too (a read-only disk answers the same way)."""
+    proc = run_cli("drop_test", "--out", "/proc/taichi_dem_mps_test/run", "--duration", "0.01", "--no-video")
+    assert proc.returncode == 2, proc.stderr
+    assert "--out: cannot write in /proc/taichi_dem_mps_test" in proc.stderr and "Traceback" not in proc.stderr

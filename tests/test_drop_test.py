@@ -25,3 +25,5 @@ def test_drop_test_restitution_and_outputs(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["particles"]["body"] == 12
     assert "dem_contacts" in summary["stage_profile"] and "rigid_projection" in summary["stage_profile"]
+    # the run ends with the first step that reaches its duration, and says so
+    assert summary["duration_s"] <= summary["simulated_time_s"] < summary["duration_s"] + summary["dt_max_s"] + 1e-12
