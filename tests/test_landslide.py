@@ -9,9 +9,10 @@ which runs further offshore (over the same three piles). And in every scene: no 
 keeps its particles and its shape; the simulated wave height is within a factor 2.5 of Heller &
 Hager's estimate from the slide at entry.
 
-Every first crest reaches the gauge at x = 1 m by 1.8 s, so the ranking runs 2 s. The full 5 s
-runs (where the deposits come to rest) are marked slow, and they check that the first 2 s of a
-5 s run give the 2 s run's crest.
+Every first crest of a slide with sediment fluid reaches the gauge at x = 1 m by 1.4 s, so their
+ranking runs go 2 s; cobbles alone, whose first wave can come in two pulses, go 2.5 s
+(RANKING_DURATIONS). The full 5 s runs (where the deposits come to rest) are marked slow, and
+they check that the first 2 s (2.5 s) of a 5 s run give the whole run's first crest.
 """
 
 import csv
@@ -26,7 +27,13 @@ from taichi_dem_mps.particles import moving_mask
 
 LANDSLIDES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
 WITH_SEDIMENT_FLUID = LANDSLIDES[:3]
-RANKING_DURATION = 2.0  # s: the latest first crest (cobbles alone) reaches the gauge at 1.80 s
+# s: the slides with sediment fluid crest at the gauge by 1.4 s. Cobbles alone enter
+# intermittently: on one host pile 0's first wave came in two pulses, 23.1 mm at 1.80 s and
+# 27.5 mm at 2.34 s, the surface staying above still water between them (one wave by
+# diagnostics.first_crest's rule), so their runs go on to 2.5 s.
+RANKING_DURATIONS = {"sediment_fluid": 2.0, "sediment_fluid_cobbles": 2.0,
+                     "sediment_fluid_cobbles_gravel": 2.0, "cobbles": 2.5}
+RANKING_DURATION = min(RANKING_DURATIONS.values())  # what every ranking run reaches
 GAUGE = "eta_1.000"
 
 # One pile's first crest moves by 15 % and more with how the pile happened to settle, and each
@@ -48,13 +55,23 @@ def run_landslide(root, name, duration, seed=0):
 @pytest.fixture(scope="session")
 def ranking_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("landslides")
-    return root, {name: run_landslide(root, name, RANKING_DURATION) for name in LANDSLIDES}
+    return root, {name: run_landslide(root, name, RANKING_DURATIONS[name]) for name in LANDSLIDES}
 
 
 @pytest.fixture(scope="session")
 def full_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("landslides_5s")
     return {name: run_landslide(root, name, 5.0) for name in LANDSLIDES}
+
+
+@pytest.fixture(scope="session")
+def full_deposits_over_piles(tmp_path_factory, full_runs):
+    """The 5 s deposits of cobbles alone and of sediment fluid alone from the session's pile and
+    PILE_SEEDS' piles."""
+    root = tmp_path_factory.mktemp("landslides_5s_piles")
+    return {name: [full_runs[name][1]["deposit"]] + [run_landslide(root, name, 5.0, seed)[1]["deposit"]
+                                                     for seed in PILE_SEEDS]
+            for name in ("cobbles", "sediment_fluid")}
 
 
 def crest(summary):
@@ -73,7 +90,7 @@ def summaries_over_piles(ranking_runs):
     """The 2 s summaries of the session's pile and of PILE_SEEDS' piles, per slide the
     comparisons over piles need."""
     root, runs = ranking_runs
-    return {name: [runs[name][1]] + [run_landslide(root, name, RANKING_DURATION, seed)[1] for seed in PILE_SEEDS]
+    return {name: [runs[name][1]] + [run_landslide(root, name, RANKING_DURATIONS[name], seed)[1] for seed in PILE_SEEDS]
             for name in WITH_SEDIMENT_FLUID + ("cobbles",)}
 
 
@@ -161,7 +178,7 @@ def test_five_second_landslide_invariants_and_its_first_2_s_crest(full_runs, nam
     folder, summary, state = full_runs[name]
     assert summary["simulated_time_s"] >= 5.0 - 1e-9  # the step that reaches 5 s ends it
     assert_invariants(summary, state)
-    assert crest_from_gauges_csv(folder, until=RANKING_DURATION) == pytest.approx(crest(summary), rel=1e-6)
+    assert crest_from_gauges_csv(folder, until=RANKING_DURATIONS[name]) == pytest.approx(crest(summary), rel=1e-6)
 
 
 def assert_cobbles_nearer_the_toe(cobbles, fluid):
@@ -182,8 +199,8 @@ def test_at_2_s_cobbles_stay_near_the_toe_and_sediment_fluid_has_run_offshore(su
 
 
 @pytest.mark.slow
-def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(full_runs):
-    assert_cobbles_nearer_the_toe([full_runs["cobbles"][1]["deposit"]], [full_runs["sediment_fluid"][1]["deposit"]])
+def test_cobbles_pile_near_the_toe_and_sediment_fluid_runs_offshore(full_deposits_over_piles):
+    assert_cobbles_nearer_the_toe(full_deposits_over_piles["cobbles"], full_deposits_over_piles["sediment_fluid"])
 
 
 @pytest.mark.slow
