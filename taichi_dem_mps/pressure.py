@@ -72,9 +72,9 @@ class PressureSolver:
         # The one-kernel driver's system, numbered by unknown row (``rows`` holds their particles
         # in index order, ``row_of`` the inverse, -1 for the others): vectors of the unknowns
         # alone, and only the strict lower triangle L, rows one after another (row k's entries
-        # from lower_start[k] to lower_end[k]; columns are row numbers). The upper triangle is L^T, swept by
-        # scattering L's rows. Half the matrix, packed and walked in order, fits a core's L2
-        # cache, where the full rows at the neighbour list's stride did not.
+        # from lower_start[k] to lower_end[k]; columns are row numbers). The upper triangle is
+        # L^T, swept by scattering L's rows. Half the matrix, packed and walked in order, solved
+        # 2.1x faster than full rows at the neighbour list's stride (docs/performance.md).
         self.rows = ti.field(ti.i32, n)
         self.row_of = ti.field(ti.i32, n)
         self.n_rows = ti.field(ti.i32, ())
