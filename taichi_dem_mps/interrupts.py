@@ -51,3 +51,22 @@ class StopOnSignal:
     def raise_if_asked(self):
         if self.signum is not None:
             raise Interrupted(self.signum)
+
+
+class RaiseOnSignal:
+    """Context manager for a phase with nothing to save (settling the pile, building): SIGINT
+    or SIGTERM raise Interrupted at once, so the caller cleans up and says so instead of a
+    KeyboardInterrupt traceback, or, for SIGTERM, a silent death that leaves its folder."""
+
+    def __enter__(self):
+        self.previous = {s: signal.signal(s, self._raise) for s in SIGNALS}
+        return self
+
+    def __exit__(self, *exc):
+        for s, handler in self.previous.items():
+            signal.signal(s, handler)
+        return False
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise Interrupted(signum)

@@ -20,7 +20,7 @@ from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
-from .interrupts import Interrupted, StopOnSignal
+from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal
 from .outputs import (CACHE_DIR, CHECKPOINTS, Stopped, partial_folder, prepare_work_folder, publish,
                       result_folder, stopped, write_all_series, write_final_state)
 from .schedule import Progress, Schedule, initial_series, simulate
@@ -50,6 +50,11 @@ def main(argv=None):
         if err.resumable:
             print(f"resume with: {resume_command(argv)}", file=sys.stderr)
         return err.exit_code
+    except Interrupted as err:
+        # before the first step (settling the pile, building): nothing to keep
+        print(f"{err} before the run began; nothing was written (the settled pile is cached only "
+              f"once it is complete)", file=sys.stderr)
+        return err.exit_code
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
     if not args.quiet:
@@ -71,7 +76,8 @@ def run(args):
         work = partial_folder(target)
         ckpt = prepare_work_folder(work, args, description)
         try:
-            scene_run = SceneRun(scene, args, work, description, ckpt, discs)
+            with RaiseOnSignal():
+                scene_run = SceneRun(scene, args, work, description, ckpt, discs)
         except BaseException:
             # A fresh run refused before its first step leaves nothing behind; once it steps (or
             # when it resumes) its folder stays for --resume.

@@ -148,3 +148,25 @@ def test_failure_reports_and_keeps_the_last_good_checkpoint(case, tmp_path, caps
     assert "holds an unfinished run" in capsys.readouterr().err
     assert cli.main([str(path), "--out", str(out), "--no-video", "--quiet", "--dt", "1e-3", "--resume"]) == 2
     assert "solver.dt: 0.002 in the checkpoint, 0.001 now" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_pile_settles_stops_cleanly_and_caches_nothing(tmp_path, signum):
+    """Ctrl-C or kill during the packing run (before the first step): one line, exit 128 +
+    signal, no traceback, no result or partial folder, and no half-settled pile in the cache."""
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    proc = subprocess.Popen([sys.executable, "-m", "taichi_dem_mps.scene", "cobbles", "--out", str(out),
+                             "--cache", str(cache), "--threads", "1", "--no-video", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    partial = outputs.partial_folder(out)
+    deadline = time.monotonic() + 120
+    while not partial.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(2.0)  # into the packing run: its 2 s of settling take far longer than this
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err
+    assert f"interrupted by {signal.Signals(signum).name} before the run began" in err
+    assert "Traceback" not in err
+    assert not out.exists() and not partial.exists()
+    assert not list(cache.glob("*.npz"))
