@@ -94,29 +94,46 @@ def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint
 
 
 class Progress:
-    """One self-rewriting line on a terminal: simulated time, steps per second, ETA."""
+    """Where the run is: simulated time, steps per second, ETA. On a terminal one self-rewriting
+    line; otherwise (a log file, CI, a batch job) a plain line at every tenth of the run or
+    every LOG_EVERY_S seconds, whichever comes first, so a log shows a long run is alive."""
+
+    LOG_EVERY_S = 30.0  # a choice: a few lines a minute at most
 
     def __init__(self, total, enabled, t_start=0.0, steps_start=0):
         self.total = total
         # where the run (or its resumed part) began, so rates count only this process's work
         self.t_start = t_start
         self.steps_start = steps_start
-        self.enabled = enabled and sys.stderr.isatty()
+        self.enabled = enabled
+        self.terminal = sys.stderr.isatty()
         self.start = time.perf_counter()
         self.last = 0.0
+        self.next_tenth = 1
 
     def update(self, t, steps):
         now = time.perf_counter()
-        if not self.enabled or now - self.last < 0.2:
+        if not self.enabled:
             return
-        self.last = now
-        elapsed = now - self.start
+        if self.terminal:
+            if now - self.last >= 0.2:
+                self.last = now
+                sys.stderr.write(f"\r{self.line(t, steps, now)} ")
+                sys.stderr.flush()
+            return
+        share = (t - self.t_start) / max(self.total - self.t_start, 1e-300)
+        if share * 10 >= self.next_tenth or now - max(self.last, self.start) >= self.LOG_EVERY_S:
+            self.last = now
+            self.next_tenth = int(share * 10) + 1
+            print(self.line(t, steps, now).strip(), file=sys.stderr, flush=True)
+
+    def line(self, t, steps, now):
+        elapsed = max(now - self.start, 1e-9)
         done = t - self.t_start
-        eta = elapsed * (self.total - t) / done if done > 0 else float("nan")
-        sys.stderr.write(f"\r  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
-                         f"ETA {eta:6.1f} s ")
-        sys.stderr.flush()
+        eta = max(elapsed * (self.total - t) / done, 0.0) if done > 0 else float("nan")
+        return (f"  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
+                f"ETA {eta:6.1f} s")
 
     def close(self):
-        if self.enabled:
+        if self.enabled and self.terminal:
             sys.stderr.write("\n")

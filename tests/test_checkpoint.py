@@ -170,3 +170,20 @@ def test_a_signal_while_the_pile_settles_stops_cleanly_and_caches_nothing(tmp_pa
     assert "Traceback" not in err
     assert not out.exists() and not partial.exists()
     assert not list(cache.glob("*.npz"))
+
+
+def test_progress_reaches_a_log_as_plain_lines_and_quiet_silences_it(tmp_path):
+    """With stderr not a terminal (a log, CI, a batch job) a run still says where it is: a line
+    at every tenth of the run (or every 30 s), none rewritten in place."""
+    scene = collapse_scene(tmp_path)
+    for quiet in (False, True):
+        cmd = [c for c in cli_command(scene, tmp_path / f"out{quiet}", "--no-video") if quiet or c != "--quiet"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        lines = [line for line in proc.stderr.splitlines() if line.startswith("t = ")]
+        if quiet:
+            assert lines == []
+        else:
+            assert "\r" not in proc.stderr
+            assert 10 <= len(lines) <= 11, proc.stderr
+            assert lines[-1].startswith("t =   0.40") and "ETA" in lines[-1]
