@@ -20,6 +20,7 @@ from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import BackendMissing, SimulationFailure
 from .outputs import REPO_RENDERS
+from .scene import EXIT_NO_DEVICE
 from .solver import Simulation, StageProfile
 from .speed import GPU_SPACINGS, bench_gpu, bench_speed
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
@@ -169,7 +170,7 @@ def main(argv=None):
         {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
     except BackendMissing as err:
         print(f"error: {err}", file=sys.stderr)
-        return 4
+        return EXIT_NO_DEVICE
     return 0
 
 

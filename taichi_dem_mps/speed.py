@@ -60,14 +60,20 @@ def export_revision(rev, into):
     return Path(into)
 
 
+def run_scene(tree, argv, out, work, timeout=None):
+    """The scene runner from the package in ``tree`` (not the installed one) on ``argv``, its
+    results in ``out``, its packings cached in ``work``: the finished process."""
+    cmd = [sys.executable, "-m", "taichi_dem_mps.scene", *argv, "--out", str(out), "--force", "--no-video",
+           "--quiet", "--cache", str(work / "cache")]
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    return subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+
+
 def run_case(tree, case, work):
     """One run of ``case`` from the package in ``tree``: its figure and its summary.json."""
     out = work / "out"
-    cmd = [sys.executable, "-m", "taichi_dem_mps.scene", *case.argv, "--out", str(out), "--force",
-           "--no-video", "--quiet", "--threads", "1", "--cache", str(work / "cache")]
     t0 = time.perf_counter()
-    env = {**os.environ, "PYTHONPATH": str(tree)}  # the tree's package, not the installed one
-    done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True)
+    done = run_scene(tree, (*case.argv, "--threads", "1"), out, work)
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         raise RuntimeError(f"{case.name}: exit {done.returncode} from {tree}: {done.stderr[-2000:]}")
@@ -168,15 +174,13 @@ def check_device(arch):
     runtime.reset()
 
 
-def gpu_case(tree, scene, duration, l0, arch, work):
+def gpu_case(scene, duration, l0, arch, work):
     """One run on the device: (particles, steps, particle-steps per second) or the reason it
     did not finish."""
     out = work / f"{scene}-{l0:g}"
-    cmd = [sys.executable, "-m", "taichi_dem_mps.scene", scene, "--l0", f"{l0:g}", "--duration", duration,
-           "--arch", arch, "--out", str(out), "--force", "--no-video", "--quiet", "--cache", str(work / "cache")]
-    env = {**os.environ, "PYTHONPATH": str(tree)}
     try:
-        done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=GPU_TIMEOUT_S)
+        done = run_scene(TREE, (scene, "--l0", f"{l0:g}", "--duration", duration, "--arch", arch), out, work,
+                         timeout=GPU_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         return None, f"over {GPU_TIMEOUT_S} s"
     if done.returncode != 0:
@@ -192,7 +196,7 @@ def bench_gpu(args):
     size that ran. Refuses at once where the device is missing."""
     from .bench import machine
     from .tradeoff import markdown_row
-    check_device(args.arch)  # failures.BackendMissing: bench.main says so, exit 4
+    check_device(args.arch)  # failures.BackendMissing: bench.main says so
     print(f"# bench gpu on {args.arch}, machine: {machine()}")
     print(markdown_row(["scene", "l0 (m)", "particles", "steps", "particle-steps/s", "status"]))
     print(markdown_row(["---"] * 6), flush=True)
@@ -200,7 +204,7 @@ def bench_gpu(args):
         for scene, duration in GPU_SCENES:
             largest = None
             for l0 in args.l0:
-                figures, status = gpu_case(TREE, scene, duration, l0, args.arch, Path(tmp))
+                figures, status = gpu_case(scene, duration, l0, args.arch, Path(tmp))
                 n, steps, rate = figures if figures else ("", "", None)
                 print(markdown_row([scene, f"{l0:g}", n, steps, f"{rate:.3g}" if rate else "", status]), flush=True)
                 if figures is None:

@@ -39,18 +39,18 @@ class WallGuard:
                 for g in range(self.walls.n):
                     winding += self.walls.crossing(x, g)
                 # the nearest face only for the few inside: its distances cost most of the stage
-                nearest = ti.math.inf
-                face = x
                 if winding != 0:
+                    nearest = ti.math.inf
+                    face = x
                     for g in range(self.walls.n):
                         d, _, q = self.walls.gap(x, g)
                         if ti.abs(d) < nearest:
                             nearest = ti.abs(d)
                             face = q
-                if winding != 0 and nearest > self.depth:
-                    out = (face - x) / nearest  # from inside the wall to its face: outwards
-                    self.pt.x[i] = face
-                    into = self.pt.v[i].dot(out)
-                    if into < 0.0:
-                        self.pt.v[i] -= into * out
-                    ti.atomic_add(self.pushed[None], 1)
+                    if nearest > self.depth:
+                        out = (face - x) / nearest  # from inside the wall to its face: outwards
+                        self.pt.x[i] = face
+                        into = self.pt.v[i].dot(out)
+                        if into < 0.0:
+                            self.pt.v[i] -= into * out
+                        ti.atomic_add(self.pushed[None], 1)
