@@ -16,13 +16,14 @@ import time
 
 from pathlib import Path
 
+from .cli import positive_int
 from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import BackendMissing, SimulationFailure
 from .outputs import REPO_RENDERS
 from .scene import EXIT_NO_DEVICE
 from .solver import Simulation, StageProfile
-from .speed import GPU_SPACINGS, bench_gpu, bench_speed
+from .speed import GPU_SPACINGS, bench_ensemble, bench_gpu, bench_speed
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 
 
@@ -106,12 +107,6 @@ def bench_dem(args):
 THREADS_HELP = "CPU threads per run: 1 (default, repeatable) or 'all' (every core, what a plain run uses)"
 
 
-def positive_int(text, allowed="a whole number >= 1"):
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
-    return int(text)
-
-
 def threads_option(text):
     return None if text == "all" else positive_int(text, "a whole number >= 1 or 'all'")
 
@@ -159,6 +154,12 @@ def main(argv=None):
                                      "particle-steps per second and the largest size that runs (speed.py)")
     gpu.add_argument("--arch", choices=("cuda", "vulkan"), default="cuda")
     gpu.add_argument("--l0", type=float, nargs="+", default=list(GPU_SPACINGS), help="spacings, coarse to fine (m)")
+    ens = sub.add_parser("ensemble", help="ensemble throughput: members per hour on one worker against several (speed.py)")
+    ens.add_argument("--scene", default="sediment_fluid")
+    ens.add_argument("--piles", type=positive_int, default=4, help="members an ensemble (default 4)")
+    ens.add_argument("--duration", type=float, default=1.0, help="simulated seconds a member (default 1)")
+    ens.add_argument("--workers", type=positive_int, default=2, help="the workers set against one (default 2)")
+    ens.add_argument("--pairs", type=positive_int, default=2, help="interleaved pairs (default 2)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if args.what == "presets":
         check_seeds(presets, args.seeds)
@@ -167,7 +168,8 @@ def main(argv=None):
     try:
         if args.what == "gpu":
             return bench_gpu(args)
-        {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets}[args.what](args)
+        {"mps": bench_mps, "dem": bench_dem, "tradeoff": bench_tradeoff, "presets": bench_presets,
+         "ensemble": bench_ensemble}[args.what](args)
     except BackendMissing as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_NO_DEVICE

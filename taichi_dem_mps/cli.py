@@ -61,6 +61,13 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
+def positive_int(text, allowed="a whole number >= 1"):
+    """argparse type: a count that must be at least one."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+    return int(text)
+
+
 def scene_from_args(args):
     """The scene file (or name) the command line names, with its preset and flags applied."""
     return apply_overrides(load_scene(args.scene, args.preset), args)
@@ -109,6 +116,16 @@ def apply_overrides(scene, args):
 def run_settings(args):
     """The options besides the scene that shape a run's outputs: a resume must use the same."""
     return {"fps": args.fps, "video": not args.no_video, "vtk": args.vtk}
+
+
+# The flags that say where a run writes and how it reports, not what it computes.
+WHERE_FLAGS = ("out", "force", "resume", "cache", "quiet")
+
+
+def run_flags(args):
+    """summary.json's record of the flags a run computed with: the same flags make the same
+    run (the ensemble reuses a member's folder by them)."""
+    return {k: v for k, v in vars(args).items() if k not in WHERE_FLAGS}
 
 
 def resume_command(argv):

@@ -63,3 +63,22 @@ def plot_gauges(path, lines, title=""):
     if title:
         ax.set_title(title)
     finish(fig, ax, path, "t (s)", r"$\eta$ (mm)", "upper right")
+
+
+def plot_ensemble_gauges(path, series, title=""):
+    """An ensemble's gauge series, scene by scene (``series``: {scene: (t, eta of each member,
+    an array members x times)}): each member faint, the mean bold in a band of one sample sd."""
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    for k, (name, (t, eta)) in enumerate(series.items()):
+        colour = f"C{k}"
+        mm = 1e3 * eta
+        ax.plot(t, mm.T, "-", color=colour, lw=0.5, alpha=0.25)
+        mean = mm.mean(axis=0)
+        if len(mm) > 1:
+            sd = mm.std(axis=0, ddof=1)
+            ax.fill_between(t, mean - sd, mean + sd, color=colour, alpha=0.25, lw=0)
+        ax.plot(t, mean, "-", color=colour, lw=1.6, label=f"{name} ({len(mm)} piles)")
+    ax.axhline(0.0, color="k", lw=0.6)
+    if title:
+        ax.set_title(title)
+    finish(fig, ax, path, "t (s)", r"$\eta$ (mm): mean $\pm$ 1 sd, members faint", "upper right")

@@ -21,7 +21,7 @@ from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
 from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal
-from .outputs import (CACHE_DIR, CHECKPOINTS, Stopped, partial_folder, prepare_work_folder, publish,
+from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, Stopped, partial_folder, prepare_work_folder, publish,
                       result_folder, stopped, write_all_series, write_final_state)
 from .schedule import Progress, Schedule, initial_series, simulate
 from .summary import format_profile, report_series, run_summary, snapshot_entries, write_summary
@@ -50,6 +50,10 @@ def main(argv=None):
         if err.resumable:
             print(f"resume with: {resume_command(argv)}", file=sys.stderr)
         return err.exit_code
+    except SimulationFailure as err:
+        # raised before the first step: settling the pile failed
+        print(f"simulation stopped before the run began: {err}\nnothing was written", file=sys.stderr)
+        return EXIT_FAILED
     except Interrupted as err:
         # before the first step (settling the pile, building): nothing to keep
         print(f"{err} before the run began; nothing was written (the settled pile is cached only "

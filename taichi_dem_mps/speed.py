@@ -212,3 +212,37 @@ def bench_gpu(args):
                 largest = n
             print(f"# {scene}: largest that ran: {largest or 'none'} particles", flush=True)
     return 0
+
+
+def ensemble_wall(workers, args, work):
+    """Seconds for one whole ensemble command (every member run again) on ``workers``."""
+    cmd = [sys.executable, "-m", "taichi_dem_mps.ensemble", args.scene, "--piles", str(args.piles),
+           "--duration", str(args.duration), "--workers", str(workers), "--out", str(work / f"w{workers}"),
+           "--cache", str(work / "cache"), "--rerun", "--quiet"]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, cwd=work, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"ensemble on {workers} workers: exit {done.returncode}: {done.stderr[-2000:]}")
+    return time.perf_counter() - t0
+
+
+def bench_ensemble(args):
+    """``python -m taichi_dem_mps.bench ensemble``: members per hour on one worker and on
+    ``--workers``, interleaved (1, W, 1, W ...) after one untimed run that settles the piles."""
+    from .bench import machine
+    print(f"# {machine()}; {args.piles} members of {args.scene}, {args.duration:g} s each, "
+          f"one thread a member, {args.pairs} interleaved pairs")
+    with tempfile.TemporaryDirectory(prefix="bench-ensemble-") as tmp:
+        work = Path(tmp)
+        ensemble_wall(args.workers, args, work)  # the piles and Taichi's kernel cache, untimed
+        walls = {1: [], args.workers: []}
+        for _ in range(args.pairs):
+            for workers in walls:
+                walls[workers].append(ensemble_wall(workers, args, work))
+                print(f"  {workers} worker(s): {walls[workers][-1]:.1f} s", flush=True)
+    rate = {w: [3600 * args.piles / s for s in v] for w, v in walls.items()}
+    ratios = [a / b for a, b in zip(walls[1], walls[args.workers])]
+    for w, r in rate.items():
+        print(f"{w} worker(s): {statistics.median(r):7.0f} members/h (median; {min(r):.0f}-{max(r):.0f})")
+    print(f"{args.workers} workers against 1: {statistics.median(ratios):.2f}x (median of pairs; "
+          f"{min(ratios):.2f}-{max(ratios):.2f}); target 1.8x")

@@ -22,6 +22,7 @@ def run_summary(sim, args, timing, resumed_from, packing):
     """The run's record: the scene, its particles and steps, ``timing`` {wall_time_s,
     cpu_time_s, build_time_s}, the settings it ran with, the stage profile and the packing it
     started from (None: the scene has none)."""
+    from .cli import run_flags
     from .packing import code_digest
     scene = sim.scene
     summary = {
@@ -46,6 +47,7 @@ def run_summary(sim, args, timing, resumed_from, packing):
         "preset": scene.preset,
         "settings": sim.settings(),
         "arch": args.arch,
+        "flags": run_flags(args),
         "threads": args.threads,
         "stage_profile": sim.profile.as_dict(),
         "code_digest": code_digest()[:16],  # which source made this run (packing.code_digest)

@@ -4,7 +4,7 @@ Courant limit. The stages assembled from what a scene holds: tests/test_extremes
 import numpy as np
 import pytest
 
-from taichi_dem_mps.config import load_scene
+from taichi_dem_mps.config import SCENES_DIR, load_scene
 from taichi_dem_mps.solver import Simulation, StepLimitError
 
 
@@ -60,6 +60,22 @@ def test_cli_reports_a_refused_step_without_traceback(tmp_path):
     assert proc.returncode == 3, proc.stderr
     assert "Courant limit" in proc.stderr and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_cli_reports_a_blow_up_while_the_pile_settles_without_traceback(tmp_path):
+    """A failure in the packing run (before the run's first step) is the same one-paragraph
+    report, exit 3, and leaves no folder and no cached pile."""
+    import subprocess
+    import sys
+    scene = tmp_path / "blowup.toml"
+    scene.write_text(f'base = "{(SCENES_DIR / "cobbles").as_posix()}"\n[solver]\nmax_speed = 0.05\n')
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    proc = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", str(scene), "--l0", "0.02", "--out", str(out),
+                           "--cache", str(cache), "--no-video", "--quiet"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr
+    assert "simulation stopped before the run began: step" in proc.stderr and "exceeds solver.max_speed" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() and not list(tmp_path.glob(".out.partial")) and not list(cache.glob("*.npz"))
 
 
 def test_both_pressure_drivers_solve_the_same_system():
