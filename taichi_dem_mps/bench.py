@@ -140,6 +140,8 @@ def main(argv=None):
     presets.add_argument("--rerun", action="store_true", help="run again what args.out/runs/ holds")
     presets.add_argument("--out", type=Path, default=REPO_RENDERS / "presets")
     presets.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
+    presets.add_argument("--workers", type=positive_int, default=1,
+                         help="runs at once (default 1: each run's wall time is that of a run alone)")
     presets.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
                          help="piles to run each scene from (packing.seed; default 0); with more than one, "
                               "each preset's mean first crest over them against fine's")

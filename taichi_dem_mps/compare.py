@@ -11,7 +11,9 @@ A scene is reused when its folder holds a finished run of at least the asked dur
 A landslide's wave depends on how its pile happened to settle, so ``--seeds 0 1 2`` also runs each
 scene from other realisations of its pile (packing.seed; seed k > 0 into ``renders/NAME-seedk/``)
 and reports each scene's first crest over them: every seed's, their mean and spread. The figures
-are drawn from the first seed's runs.
+are drawn from the first seed's runs. The runs are an ensemble's members (ensemble.py), on
+``--workers`` at once; ``python -m taichi_dem_mps.ensemble`` gives every figure its confidence
+interval.
 """
 
 import argparse
@@ -22,9 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli import positive_int
 from .config import ConfigError
 from .failures import SimulationFailure
-from .outputs import REPO_RENDERS
+from .interrupts import Interrupted
+from .outputs import CACHE_DIR, EXIT_FAILED, REPO_RENDERS
 
 SCENES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
 
@@ -34,7 +38,9 @@ def parse_args(argv):
     ap.add_argument("--renders", type=Path, default=REPO_RENDERS, help="folder of the scene runs (default renders/)")
     ap.add_argument("--duration", type=float, help="simulated time of a fresh run (s; default the scenes' 5 s)")
     ap.add_argument("--rerun", action="store_true", help="run every scene again")
-    ap.add_argument("--threads", type=int, help="CPU threads for fresh runs")
+    ap.add_argument("--threads", type=positive_int, help="CPU threads of a fresh run (default all)")
+    ap.add_argument("--workers", type=positive_int, help="fresh runs at once (default: a core for each of their threads; "
+                                                "one at a time without --threads)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
                     help="pile realisations to run each scene from (packing.seed; default 0)")
     args = ap.parse_args(argv)
@@ -64,21 +70,24 @@ def finished_run(folder, duration, seed=0):
     return summary
 
 
-def run_or_reuse(name, args, seed=0):
-    from .scene import main as run_scene
-    folder = run_folder(args.renders, name, seed)
-    summary = None if args.rerun else finished_run(folder, args.duration, seed)
-    if summary is not None:
-        print(f"{name}: reusing {folder}")
-        return summary
-    argv = [name, "--out", str(folder), "--force", "--no-video", "--packing-seed", str(seed)]
-    if args.duration is not None:
-        argv += ["--duration", str(args.duration)]
-    if args.threads is not None:
-        argv += ["--threads", str(args.threads)]
-    if run_scene(argv) != 0:
-        raise SimulationFailure(f"{name}: the run failed (its message is above)")
-    return json.loads((folder / "summary.json").read_text())
+def run_all(args):
+    """{seed: {scene: summary}}: each scene from each seed's pile, finished runs reused, the rest
+    run as an ensemble's members (ensemble.run_members) on --workers."""
+    from .ensemble import Cluster, Member, member_flags, run_members, workers_default
+    flags = member_flags(duration=args.duration, threads=args.threads)
+    members = [Member(name, name, seed, run_folder(args.renders, name, seed), flags)
+               for seed in args.seeds for name in SCENES]
+    with Cluster(args.workers or workers_default(args.threads)) as cluster:
+        records = run_members(members, cluster, CACHE_DIR, args.renders / "compare" / "logs", rerun=args.rerun,
+                              reusable=lambda m: finished_run(m.folder, args.duration, m.seed))
+    for r in records:
+        if r["reused"]:
+            print(f"{r['scene']} (pile {r['seed']}): reusing {r['folder']}")
+    failed = [r for r in records if r["status"] != "done"]
+    if failed:
+        raise SimulationFailure("; ".join(f"{r['scene']} (pile {r['seed']}) failed: {r['message']}" for r in failed))
+    return {seed: {name: json.loads((run_folder(args.renders, name, seed) / "summary.json").read_text())
+                   for name in SCENES} for seed in args.seeds}
 
 
 def read_gauges(folder):
@@ -189,10 +198,13 @@ def headline_table(table, seeds):
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        by_seed = {seed: {name: run_or_reuse(name, args, seed) for name in SCENES} for seed in args.seeds}
+        by_seed = run_all(args)
     except (ConfigError, SimulationFailure) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 3 if isinstance(err, SimulationFailure) else 2
+        return EXIT_FAILED if isinstance(err, SimulationFailure) else 2
+    except Interrupted as err:
+        print(f"{err}: the finished runs are kept; the same command runs the rest", file=sys.stderr)
+        return err.exit_code
     first = args.seeds[0]
     summaries = [by_seed[first][name] for name in SCENES]
     folders = [run_folder(args.renders, name, first) for name in SCENES]

@@ -67,7 +67,8 @@ class Member:
 
     @property
     def name(self):
-        return f"{self.label}-seed{self.seed}"
+        """Its folder's name, unique among the members of one call (its log and task key)."""
+        return self.folder.name
 
     def arguments(self):
         """The scene runner's command line that computes this member (what it computes, not
@@ -109,11 +110,32 @@ def open_client(workers, scheduler):
     return Client(cluster)
 
 
-def close_client(client):
-    cluster = client.cluster
-    client.close()
-    if cluster is not None:
-        cluster.close()
+class Cluster:
+    """Where members run: the cluster at ``scheduler``, or an embedded one of ``workers``;
+    connected at its first use (a call whose members are all finished starts none), closed on
+    leaving the ``with``."""
+
+    def __init__(self, workers=1, scheduler=None):
+        self.workers, self.scheduler, self._client = workers, scheduler, None
+
+    def client(self):
+        if self._client is None:
+            self._client = open_client(self.workers, self.scheduler)
+        return self._client
+
+    def describe(self):
+        return self.scheduler or f"embedded, {self.workers} workers"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._client is not None:
+            cluster = self._client.cluster
+            self._client.close()
+            if cluster is not None:
+                cluster.close()
+        return False
 
 
 class MemberProgress:
@@ -164,19 +186,26 @@ def outcome_record(member, outcome):
             return member_record(member, "done", summary, wall=outcome["wall_s"])
         outcome = {**outcome, "message": "it exited 0 but left no summary.json of its flags"}
     status = "interrupted" if outcome["returncode"] in (128 + signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGTERM) else "failed"
-    return member_record(member, status, message=outcome["message"], wall=outcome["wall_s"])
+    record = member_record(member, status, message=outcome["message"], wall=outcome["wall_s"])
+    record["exit_code"] = outcome["returncode"]
+    return record
 
 
-def run_members(members, client, cache, logs, quiet=False, rerun=False):
-    """Runs every member that has no finished folder (all with ``rerun``) as one Dask task
-    each; returns their records in the order of ``members``. A signal stops the running members
-    (their folders stay unfinished, so the next call runs them) and raises Interrupted."""
+def run_members(members, cluster, cache, logs, quiet=False, rerun=False, reusable=finished_summary):
+    """Runs on ``cluster`` every member whose folder ``reusable`` finds no finished run in (its
+    summary, or None; by default one of the member's own flags), or every member with
+    ``rerun``, as one Dask task each; returns their records in the order of ``members``. A
+    signal stops the running members (their folders stay unfinished, so the next call runs
+    them) and raises Interrupted."""
     records = {}
     for m in members:
-        summary = None if rerun else finished_summary(m)
+        summary = None if rerun else reusable(m)
         if summary is not None:
             records[m] = member_record(m, "done", summary, reused=True)
     todo = [m for m in members if m not in records]
+    if not todo:
+        return [records[m] for m in members]
+    client = cluster.client()
     token = uuid.uuid4().hex  # this call's members, for stop_members
     logs.mkdir(parents=True, exist_ok=True)
     progress = MemberProgress(len(members), len(records), quiet)
@@ -288,10 +317,10 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
-def member_flags(args):
+def member_flags(preset=None, duration=None, l0=None, threads=None):
+    """The scene runner's flags for the knobs given (None: the scene's own)."""
     flags = []
-    for flag, value in (("--preset", args.preset), ("--duration", args.duration), ("--l0", args.l0),
-                        ("--threads", args.threads)):
+    for flag, value in (("--preset", preset), ("--duration", duration), ("--l0", l0), ("--threads", threads)):
         if value is not None:
             flags += [flag, str(value)]
     return tuple(flags)
@@ -303,7 +332,7 @@ def plan(args):
     out = args.out.resolve()
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out: {out} is a file, not a folder")
-    flags = member_flags(args)
+    flags = member_flags(args.preset, args.duration, args.l0, args.threads)
     members, labels = [], {}
     for scene_name in args.scenes:
         scene = scene_from_args(scene_args([scene_name, *flags]))
@@ -318,33 +347,33 @@ def plan(args):
 
 
 def workers_default(threads):
-    return max(len(os.sched_getaffinity(0)) // threads, 1)
+    """Members at once that keep every core busy: a core per member thread (None: a member on
+    every core, so one at a time)."""
+    return max(len(os.sched_getaffinity(0)) // threads, 1) if threads else 1
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     t0 = time.perf_counter()
-    try:
-        out, members = plan(args)
-        workers = args.workers or workers_default(args.threads)
-        client = open_client(workers, args.scheduler)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        records = run_members(members, client, args.cache.resolve(), out / "logs", args.quiet, args.rerun)
-    except Interrupted as err:
-        done = sum(finished_summary(m) is not None for m in members)
-        print(f"{err}: {done} of {len(members)} members finished and kept; the same command runs the "
-              f"rest", file=sys.stderr)
-        return err.exit_code
-    finally:
-        close_client(client)
+    with Cluster(args.workers or workers_default(args.threads), args.scheduler) as cluster:
+        try:
+            out, members = plan(args)
+            cluster.client()  # now: a scheduler that does not answer is refused before anything is written
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            records = run_members(members, cluster, args.cache.resolve(), out / "logs", args.quiet, args.rerun)
+        except Interrupted as err:
+            done = sum(finished_summary(m) is not None for m in members)
+            print(f"{err}: {done} of {len(members)} members finished and kept; the same command runs the "
+                  f"rest", file=sys.stderr)
+            return err.exit_code
     meta = {"command": argv, "scenes": list(dict.fromkeys(r["scene"] for r in records)), "piles": args.piles,
             "preset": args.preset, "duration_s": args.duration, "l0_m": args.l0, "threads_per_member": args.threads,
-            "cluster": args.scheduler or f"embedded, {workers} workers", "wall_time_s": time.perf_counter() - t0}
+            "cluster": cluster.describe(), "wall_time_s": time.perf_counter() - t0}
     stats = write_results(out, meta, records)
     report(stats, records, out)
     return EXIT_FAILED if any(r["status"] != "done" for r in records) else 0

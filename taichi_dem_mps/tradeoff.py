@@ -75,19 +75,30 @@ def variant_file(folder, name, base, changes, duration):
     return path
 
 
-def run_variant(folder, name, label, base, changes, duration, reuse=False, threads=1):
-    """Runs one variant into folder/<name>/ and reads its row; with ``reuse``, a finished run
-    of at least ``duration`` on as many ``threads`` already there is read instead. One thread
-    (the default) makes a run repeatable; None: all cores."""
-    from .scene import main as run_scene
-    path = variant_file(folder, name, base, changes, duration)
-    out = folder / path.stem
-    if not (reuse and finished(out, duration, threads)):
-        code = run_scene([str(path), "--out", str(out), "--no-video", "--quiet", "--cache", str(CACHE_DIR),
-                          "--force"] + ([] if threads is None else ["--threads", str(threads)]))
-        if code != 0:
-            return {"label": label, "failed": f"exit {code}"}
-    return read_run(out, label, base)
+def run_variants(folder, specs, duration, reuse=False, threads=1, workers=1):
+    """Runs each variant of ``specs`` (name, label, base, changes) into folder/<name>/, as an
+    ensemble's members (ensemble.run_members) on ``workers`` at once, and reads its row:
+    {name: row}. With ``reuse``, a finished run of at least ``duration`` on as many
+    ``threads`` already there is read instead. One thread (the default) makes a run
+    repeatable; None: all cores. One worker (the default) keeps the wall times of one run
+    alone on the machine."""
+    from .ensemble import Cluster, Member, member_flags, run_members
+
+    def reusable(member):
+        done = reuse and finished(member.folder, duration, threads)
+        return json.loads((member.folder / "summary.json").read_text()) if done else None
+
+    members = {}
+    for name, label, base, changes in specs:
+        path = variant_file(folder, name, base, changes, duration)
+        members[name] = (Member(str(path), name, changes.get("packing", {}).get("seed", 0), folder / name,
+                                member_flags(threads=threads)), label, base)
+    with Cluster(workers) as cluster:
+        records = run_members([m for m, _, _ in members.values()], cluster, CACHE_DIR, folder / "logs",
+                              quiet=True, rerun=not reuse, reusable=reusable)
+    return {name: read_run(member.folder, label, base) if record["status"] == "done"
+            else {"label": label, "failed": f"exit {record.get('exit_code')}"}
+            for (name, (member, label, base)), record in zip(members.items(), records)}
 
 
 def read_run(out, label, base):
@@ -222,10 +233,10 @@ def bench_tradeoff(args):
         slide_variants += [v for v in FULL_EXTRA if v[1] != "dam_break"]
     with tempfile.TemporaryDirectory(prefix="tdm-tradeoff-") as tmp:
         folder = Path(tmp)
-        dam = [run_variant(folder, f"variant_{k}", *v, DAM_DURATION, threads=args.threads)
-               for k, v in enumerate(dam_variants)]
-        slides = [run_variant(folder, f"variant_{len(dam) + k}", *v, SLIDE_DURATION, threads=args.threads)
-                  for k, v in enumerate(slide_variants)]
+        dam = list(run_variants(folder, [(f"variant_{k}", *v) for k, v in enumerate(dam_variants)],
+                                DAM_DURATION, threads=args.threads).values())
+        slides = list(run_variants(folder, [(f"variant_{len(dam) + k}", *v) for k, v in enumerate(slide_variants)],
+                                   SLIDE_DURATION, threads=args.threads).values())
     score_slides(slides)
     table = write_outputs(args.out, dam, slides)
     print(table)
@@ -270,18 +281,21 @@ def seed_changes(changes, seed):
     return {**changes, "packing": {**changes.get("packing", {}), "seed": seed}}
 
 
-def preset_rows(folder, scenes, variants, duration, reuse, threads=1, seeds=(0,)):
+def preset_rows(folder, scenes, variants, duration, reuse, threads=1, seeds=(0,), workers=1):
     """One row per (scene, seed, variant), run into folder/<scene>-<variant>[-seed<k>]/; each row
     scored against the paper and fine rows of its scene and pile (when run): crest_error and
     error against paper (the issue's targets), crest_vs_fine and error_vs_fine against fine."""
+    plan = [(scene, seed, variant, f"{scene}-{variant}" + (f"-seed{seed}" if seed else ""))
+            for scene in scenes for seed in seeds for variant in variants]
+    runs = run_variants(folder, [(name, f"{scene} {variant}", scene,
+                                  seed_changes(REFERENCE_VARIANTS.get(variant, {"preset": variant}), seed))
+                                 for scene, seed, variant, name in plan], duration, reuse, threads, workers)
     rows = []
     for scene in scenes:
         for seed in seeds:
             group = []
             for variant in variants:
-                changes = seed_changes(REFERENCE_VARIANTS.get(variant, {"preset": variant}), seed)
-                name = f"{scene}-{variant}" + (f"-seed{seed}" if seed else "")
-                row = run_variant(folder, name, f"{scene} {variant}", scene, changes, duration, reuse, threads)
+                row = runs[f"{scene}-{variant}" + (f"-seed{seed}" if seed else "")]
                 row.update(scene=scene, preset=variant, seed=seed)
                 if "gauge" in row:
                     row["calm_noise_m"] = calm_noise(row)
@@ -434,7 +448,7 @@ def bench_presets(args):
     runs = args.out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     rows = preset_rows(runs, args.scenes, args.presets, args.duration, reuse=not args.rerun,
-                       threads=args.threads, seeds=args.seeds)
+                       threads=args.threads, seeds=args.seeds, workers=args.workers)
     table = write_preset_outputs(args.out, rows, args.duration)
     print(table)
     print(f"-> {args.out}")

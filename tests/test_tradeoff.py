@@ -41,6 +41,14 @@ def test_verdicts_name_the_issue_targets():
     assert preset_verdict({"preset": "fast", "failed": "exit 3"}) == "exit 3"
 
 
+def stub_runs(monkeypatch, made):
+    """run_variants with each run replaced by ``made``'s made-up row."""
+    def run_variants(folder, specs, duration, reuse=False, threads=1, workers=1):
+        return {name: made(folder, name, label, scene, changes, duration, reuse, threads)
+                for name, label, scene, changes in specs}
+    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variants", run_variants)
+
+
 def test_preset_table_scores_against_paper_and_fine(tmp_path, monkeypatch):
     """preset_rows with the runs replaced by made-up rows: each row is scored against its own
     scene's paper and fine rows, and the table and plot are written."""
@@ -50,7 +58,7 @@ def test_preset_table_scores_against_paper_and_fine(tmp_path, monkeypatch):
         variant = name.split("-")[1]
         return gauge_row(variant, scale[variant], 10.0)
 
-    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variant", made)
+    stub_runs(monkeypatch, made)
     rows = preset_rows(tmp_path, ["cobbles"], ["paper", "balanced", "fast", "fine"], 2.0, reuse=True)
     by = {r["preset"]: r for r in rows}
     assert np.isclose(by["fast"]["crest_error"], -0.2) and np.isclose(by["fast"]["crest_vs_fine"], 0.8 / 0.9 - 1)
@@ -75,7 +83,7 @@ def test_presets_over_piles_are_judged_on_their_mean_crest(tmp_path, monkeypatch
         asked[name] = changes.get("packing", {}).get("seed", 0)
         return gauge_row(variant, crest_scale[variant, seed], 10.0)
 
-    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variant", made)
+    stub_runs(monkeypatch, made)
     rows = preset_rows(tmp_path, ["cobbles"], ["fast", "fine"], 2.0, reuse=True, seeds=(0, 1, 2))
     assert asked == {"cobbles-fast": 0, "cobbles-fine": 0, "cobbles-fast-seed1": 1, "cobbles-fine-seed1": 1,
                      "cobbles-fast-seed2": 2, "cobbles-fine-seed2": 2}
@@ -109,7 +117,7 @@ def test_presets_are_pooled_over_scenes_and_piles_against_each_reference_run(tmp
             return {"label": label, "failed": "exit 3"}
         return gauge_row(variant, crest_scale[scene, variant, seed], 10.0)
 
-    monkeypatch.setattr("taichi_dem_mps.tradeoff.run_variant", made)
+    stub_runs(monkeypatch, made)
     rows = preset_rows(tmp_path, ["sediment_fluid", "cobbles"], ["fast", "fine", "mixed"], 2.0, reuse=True, seeds=(0, 1))
     pooled = {ref: {e["preset"]: e for e in crests_pooled(rows, ref)} for ref in ("fine", "mixed")}
     vs_fine = np.array([1.10 / 1.00, 0.90 / 1.00, 0.50 / 0.40, 0.45 / 0.50]) - 1
@@ -149,3 +157,20 @@ def test_the_mixed_reference_runs_fines_pile_at_a_short_step_on_the_mixed_source
     fine = load_scene(variant_file(tmp_path, "f", "sediment_fluid", seed_changes(FINE, 1), 2.0))
     assert (mixed.solver.dt, mixed.solver.pressure_source, mixed.packing.seed) == (1e-4, "mixed", 1)
     assert packing_key(mixed) == packing_key(fine)
+
+
+def test_variants_run_as_ensemble_members_and_finished_ones_are_reused(tmp_path):
+    """run_variants (the benches' way to run their variants) on real runs: a variant that runs
+    gives its row, one that blows up gives 'exit 3', and a second call reads the finished run
+    instead of making it again, while the failed one runs again."""
+    from taichi_dem_mps.tradeoff import run_variants
+    specs = [("dam-coarse", "coarse", "dam_break", {"solver": {"l0": 0.02}}),
+             ("dam-blowup", "blowup", "dam_break", {"solver": {"l0": 0.02, "max_speed": 0.01}})]
+    rows = run_variants(tmp_path, specs, 0.05, reuse=True)
+    assert rows["dam-coarse"]["steps"] > 0 and "error" in rows["dam-coarse"]
+    assert rows["dam-blowup"] == {"label": "blowup", "failed": "exit 3"}
+    summary = tmp_path / "dam-coarse" / "summary.json"
+    written = summary.stat().st_mtime_ns
+    again = run_variants(tmp_path, specs, 0.05, reuse=True)
+    assert summary.stat().st_mtime_ns == written and again["dam-coarse"]["steps"] == rows["dam-coarse"]["steps"]
+    assert again["dam-blowup"]["failed"] == "exit 3"
