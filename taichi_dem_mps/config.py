@@ -11,6 +11,7 @@ same declarations.
 
 import difflib
 import math
+import re
 import sys
 from dataclasses import MISSING, dataclass, field, fields, replace
 from functools import partial
@@ -716,6 +717,61 @@ class SlideOutput:
                        doc="slope angle of the bed the slide runs down, toe at x = 0, y = 0")
 
 
+def _series_name(value, path):
+    name = _string(value, path)
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name):
+        raise ConfigError(f"{path}: {name!r} cannot name a CSV column: a letter, then letters, digits or _")
+    return name
+
+
+def _segment(value, path):
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(f"{path}: expected a segment [[x0, y0], [x1, y1]] in metres, got {value!r}")
+    a, b = _point(value[0], f"{path}[0]"), _point(value[1], f"{path}[1]")
+    if a == b:
+        raise ConfigError(f"{path}: its two ends are the same point {list(a)}")
+    return (a, b)
+
+
+SEGMENT = Check(_segment, "[[x0, y0], [x1, y1]]", "two distinct points, along a wall's face")
+SERIES_NAME = Check(_series_name, "string", "a letter, then letters, digits or _; unique in its list")
+
+
+@dataclass(frozen=True)
+class ProbeOutput:
+    """[[output.probes]]: a pressure probe, at a point in the fluid or along a stretch of wall
+    (diagnostics.Probes says how each reads)."""
+    name: str = key(check=SERIES_NAME, unit="-", doc="its column in probes.csv: p_<name>")
+    at: tuple = key(None, check=POINT, unit="m", doc="a point: the kernel-weighted pressure of the "
+                    "fluid particles within 2 l0 of it", absent="none: give segment")
+    segment: tuple = key(None, check=SEGMENT, unit="m", doc="a stretch of a wall's face: the mean "
+                         "pressure of the wall particles along it", absent="none: give at")
+
+
+@dataclass(frozen=True)
+class ForceOutput:
+    """[[output.forces]]: the force of the fluid on a stretch of wall, per metre of width."""
+    name: str = key(check=SERIES_NAME, unit="-", doc="its columns in forces.csv: Fx_<name>, Fy_<name>")
+    segment: tuple = key(check=SEGMENT, unit="m", doc="a stretch of a wall's face")
+
+
+def _named_tables(cls, value, path):
+    items = tuple(_dataclass_table(cls, t, f"{path}[{k}]") for k, t in enumerate(_list_of_tables(value, path)))
+    names = [item.name for item in items]
+    for k, name in enumerate(names):
+        if name in names[:k]:
+            raise ConfigError(f"{path}[{k}].name: {name!r} is already the name of {path}[{names.index(name)}]")
+    return items
+
+
+def _probes(value, path):
+    probes = _named_tables(ProbeOutput, value, path)
+    for k, probe in enumerate(probes):
+        if (probe.at is None) == (probe.segment is None):
+            raise ConfigError(f"{path}[{k}]: give at (a point) or segment (a stretch of wall), one of the two")
+    return probes
+
+
 def _times(value, path):
     return tuple(sorted(_number_list(value, path, minimum=0.0)))
 
@@ -735,6 +791,11 @@ class OutputConfig:
                               absent="none: not recorded")
     slide: SlideOutput = key(None, check=table(SlideOutput), unit="-", doc="record the slide",
                              absent="none: not recorded")
+    probes: tuple = key((), check=Check(_probes, "array of tables", keys=table_keys(ProbeOutput)), unit="-",
+                        doc="pressure probes, written to probes.csv", absent="none")
+    forces: tuple = key((), check=Check(partial(_named_tables, ForceOutput), "array of tables",
+                                        keys=table_keys(ForceOutput)), unit="-",
+                        doc="wall forces per metre of width, written to forces.csv", absent="none")
     snapshots: tuple = key((), check=Check(_times, "array of floats", ">= 0, non-empty"), unit="s",
                            doc="times at which a PNG of the scene is written")
     checkpoint_interval: float = key(None, check=number(positive=True), unit="s",
@@ -820,10 +881,16 @@ def _check_geometry(scene):
         if x0 < wx0 or x1 > wx1 or y0 < wy0:
             raise ConfigError(f"{path}: block [{x0:g}, {x1:g}] x [{y0:g}, {y1:g}] m lies "
                               f"outside the tank [{wx0:g}, {wx1:g}] x [{wy0:g}, ...] m")
-    for k, body in enumerate(scene.bodies):
-        key, (x, y) = ("centre", body.centre) if body.particles else ("origin", body.origin)
+    points = [(f"bodies[{k}].{'centre' if b.particles else 'origin'}", b.centre if b.particles else b.origin)
+              for k, b in enumerate(scene.bodies)]
+    for k, probe in enumerate(scene.output.probes):
+        points += [(f"output.probes[{k}].at", probe.at)] if probe.at else \
+                  [(f"output.probes[{k}].segment[{e}]", end) for e, end in enumerate(probe.segment)]
+    points += [(f"output.forces[{k}].segment[{e}]", end) for k, force in enumerate(scene.output.forces)
+               for e, end in enumerate(force.segment)]
+    for path, (x, y) in points:
         if not (wx0 <= x <= wx1 and wy0 <= y <= wy1):
-            raise ConfigError(f"bodies[{k}].{key}: [{x:g}, {y:g}] m lies outside the tank "
+            raise ConfigError(f"{path}: [{x:g}, {y:g}] m lies outside the tank "
                               f"[{wx0:g}, {wx1:g}] x [{wy0:g}, {wy1:g}] m")
 
 

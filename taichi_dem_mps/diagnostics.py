@@ -58,6 +58,84 @@ class BottomPressure:
         return (t, float(snap["p"][self.rows].mean()))
 
 
+# A choice: the probe's kernel reaches 2 l0, about a dozen lattice neighbours, so one particle's
+# pressure jitter is averaged out while the reading stays local to the point.
+PROBE_RADIUS = 2.0  # x l0
+
+
+def wall_row_along(lay, segment, l0, path):
+    """The wall particles along ``segment`` (a stretch of a wall's face): those of the first row,
+    whose centres lie l0/2 behind the face, within 0.75 l0 of the segment's line and over its
+    length; with the unit normal pointing from the fluid into the wall. A ConfigError naming
+    ``path`` if no wall particle lies along it."""
+    a, b = (np.asarray(end, dtype=np.float64) for end in segment)
+    length = float(np.linalg.norm(b - a))
+    along = (b - a) / length
+    across = np.array([-along[1], along[0]])
+    rel = lay.x - a
+    s, off = rel @ along, rel @ across
+    row = (lay.kind == WALL) & (s >= 0.0) & (s <= length) & (np.abs(off) < 0.75 * l0)
+    if not row.any():
+        raise ConfigError(f"{path}: no wall particle lies along it; a segment runs along a wall's face "
+                          f"(its first row of particles, l0/2 behind the face)")
+    return np.flatnonzero(row), float(np.sign(off[row].mean())) * across
+
+
+class Probes:
+    """Pressure at each of ``output.probes``. A point reads the Shepard average of the pressure
+    of the moving particles (water, sediment, clasts: all carry the fluid pressure) within
+    PROBE_RADIUS l0, weighted by (1 - (r/R)^2)^2; none there (a dry point) reads 0, the
+    atmosphere's gauge pressure. A segment reads the mean pressure of the wall particles along
+    it (wall_row_along), dry ones included. A segment reads at the first row's centres, l0/2
+    behind the face: on a floor that is rho g l0/2 (49 Pa at l0 = 0.01 m) deeper than the
+    face, on a vertical wall the same depth. In still water 0.3 m deep the point 0.1 m up
+    reads rho g (h - y) within 0.3 % (tests/test_still_water.py)."""
+
+    name = "probes"
+
+    def __init__(self, sim, probes):
+        l0 = sim.scene.solver.l0
+        self.header = ("t",) + tuple(f"p_{p.name}" for p in probes)
+        self.radius = PROBE_RADIUS * l0
+        self.points = [None if p.at is None else np.asarray(p.at) for p in probes]
+        self.rows = [None if p.segment is None else
+                     wall_row_along(sim.layout, p.segment, l0, f"output.probes[{k}].segment")[0]
+                     for k, p in enumerate(probes)]
+
+    def sample(self, t, snap):
+        moving = moving_mask(snap["kind"])
+        x, p = snap["x"][moving], snap["p"][moving]
+        out = [t]
+        for point, rows in zip(self.points, self.rows):
+            if rows is not None:
+                out.append(float(snap["p"][rows].mean()))
+                continue
+            q = ((x - point) ** 2).sum(axis=1) / self.radius ** 2
+            w = np.where(q < 1.0, (1.0 - q) ** 2, 0.0)
+            out.append(float((w * p).sum() / w.sum()) if w.sum() > 0 else 0.0)
+        return tuple(out)
+
+
+class WallForces:
+    """The fluid's force on each of ``output.forces``, per metre of width (N/m): the sum over
+    the wall particles along it (wall_row_along) of p l0, along the normal into the wall. Like
+    a segment probe it reads the first row's centres, l0/2 behind the face."""
+
+    name = "forces"
+
+    def __init__(self, sim, forces):
+        self.l0 = sim.scene.solver.l0
+        self.header = ("t",) + tuple(f"{c}_{f.name}" for f in forces for c in ("Fx", "Fy"))
+        self.walls = [wall_row_along(sim.layout, f.segment, self.l0, f"output.forces[{k}].segment")
+                      for k, f in enumerate(forces)]
+
+    def sample(self, t, snap):
+        out = [t]
+        for rows, normal in self.walls:
+            out += list(self.l0 * snap["p"][rows].sum() * normal)
+        return tuple(float(v) for v in out)
+
+
 class Energy:
     """Kinetic energy per unit depth of the moving particles (J/m), m = rho l0^2."""
 
@@ -259,4 +337,8 @@ def recorders_for(sim):
         recs.append(WaveGauges(sim, out.gauges))
     if out.slide is not None:
         recs.append(Slide(sim, out.slide))
+    if out.probes:
+        recs.append(Probes(sim, out.probes))
+    if out.forces:
+        recs.append(WallForces(sim, out.forces))
     return recs

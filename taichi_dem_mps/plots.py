@@ -65,6 +65,16 @@ def plot_gauges(path, lines, title=""):
     finish(fig, ax, path, "t (s)", r"$\eta$ (mm)", "upper right")
 
 
+def plot_series(path, t, columns, ylabel, title="", scale=1.0):
+    """Recorded columns against time (``columns``: {label: values}), times ``scale``."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for label, values in columns.items():
+        ax.plot(t, scale * np.asarray(values), "-", lw=1.0, label=label)
+    if title:
+        ax.set_title(title)
+    finish(fig, ax, path, "t (s)", ylabel, "upper right")
+
+
 def plot_ensemble_gauges(path, series, title=""):
     """An ensemble's gauge series, scene by scene (``series``: {scene: (t, eta of each member,
     an array members x times)}): each member faint, the mean bold in a band of one sample sd."""

@@ -117,7 +117,23 @@ def report_series(sim, folder, series, recorders):
     if "body_height" in series:
         report["restitution_per_bounce"] = report_rebounds(folder, series["body_height"])
     report.update(report_landslide(sim, folder, series, recorders))
+    for name, label, scale, unit in (("probes", "pressure", 1e-3, "kPa"), ("forces", "force per metre of width", 1e-3, "kN/m")):
+        if name in series:
+            report[name] = report_peaks(folder, name, recorders[name].header, series[name],
+                                        f"{sim.scene.name}: {label}", f"{label} ({unit})", scale)
     return report
+
+
+def report_peaks(folder, name, header, rows, title, ylabel, scale):
+    """NAME.png (the columns times ``scale``), and each column's largest and smallest value (SI)
+    and the time of the largest."""
+    from .plots import plot_series
+    data = np.array(rows)
+    t = data[:, 0]
+    columns = {column: data[:, 1 + k] for k, column in enumerate(header[1:])}
+    plot_series(folder / f"{name}.png", t, columns, ylabel, title, scale)
+    return {column: {"max": float(v.max()), "max_time_s": float(t[int(np.argmax(v))]), "min": float(v.min())}
+            for column, v in columns.items()}
 
 
 def report_rebounds(folder, rows):

@@ -88,6 +88,38 @@ BODY_CASES = {
 }
 
 
+FLOOR = "segment = [[0.15, 0.0], [0.45, 0.0]]"
+PROBE_CASES = {
+    "probe outside the tank": (("at = [0.3, 0.1]", "at = [0.9, 0.1]"), "output.probes[0].at: [0.9, 0.1] m lies outside the tank"),
+    "probe with at and segment": (("at = [0.3, 0.1]", f"at = [0.3, 0.1]\n{FLOOR}"), "output.probes[0]: give at (a point) or segment"),
+    "probe name twice": (('name = "floor"', 'name = "mid_depth"'), "output.probes[1].name: 'mid_depth' is already the name of output.probes[0]"),
+    "probe name not a column": (('name = "mid_depth"', 'name = "mid depth"'), "output.probes[0].name: 'mid depth' cannot name a CSV column"),
+    "force segment of one point": (("[[output.forces]]\nname = \"floor\"\nsegment = [[0.15, 0.0], [0.45, 0.0]]",
+                                    "[[output.forces]]\nname = \"floor\"\nsegment = [[0.15, 0.0], [0.15, 0.0]]"),
+                                   "output.forces[0].segment: its two ends are the same point"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PROBE_CASES))
+def test_bad_probe_or_force_is_refused_by_the_loader(case, tmp_path):
+    (old, new), needle = PROBE_CASES[case]
+    path = write_mutated(tmp_path, "still_water", old, new)
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        load_scene(path)
+
+
+def test_a_segment_on_no_wall_is_refused_before_the_first_step(tmp_path):
+    """Whether a segment runs along a wall is known once the particles are laid out: the run
+    stops there, exit 2, and writes nothing."""
+    text = (SCENES / "dam_break.toml").read_text() + "\n[[output.probes]]\nname = \"mid_air\"\nsegment = [[0.4, 0.3], [0.6, 0.3]]\n"
+    path = tmp_path / "scene.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    proc = run_cli(path, "--out", out, "--duration", "0.01", "--no-video")
+    assert_refused(proc, "output.probes[0].segment: no wall particle lies along it", out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.toml"]
+
+
 @pytest.mark.parametrize("case", sorted(BODY_CASES))
 def test_bad_body_or_dem_setting_is_refused(case, tmp_path):
     (old, new), needle = BODY_CASES[case]

@@ -42,7 +42,7 @@ def run_for(scene, layout=None, duration=3.0):
     x0 = sim.layout.x[water]
     top = x0[:, 1].max()
     l0 = scene.solver.l0
-    rows = []
+    rows, probes, forces = [], [], []
     deep_surface = escaped = 0
     finite = True
     k = 0
@@ -54,13 +54,17 @@ def run_for(scene, layout=None, duration=3.0):
         x, v = snap["x"][water], snap["v"][water]
         rows.append((sim.t, recs["bottom_pressure"].sample(sim.t, snap)[1],
                      recs["energy"].sample(sim.t, snap)[1], np.sqrt((v ** 2).sum(axis=1).mean())))
+        if "probes" in recs:
+            probes.append(recs["probes"].sample(sim.t, snap))
+            forces.append(recs["forces"].sample(sim.t, snap))
         escaped = max(escaped, int(((x[:, 0] < 0) | (x[:, 0] > 0.6) | (x[:, 1] < 0)).sum()))
         if sim.t > 0.5:
             deep = (snap["surface"][water] == 1) & (x[:, 1] < top - 2 * l0)
             deep_surface = max(deep_surface, int(deep.sum()))
     drift = np.linalg.norm(snap["x"][water] - x0, axis=1).max() / l0
     return SimpleNamespace(rows=np.array(rows), deep_surface=deep_surface, escaped=escaped,
-                           finite=finite, drift=drift)
+                           finite=finite, drift=drift, probes=np.array(probes), forces=np.array(forces),
+                           recorders=recs, l0=l0)
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +95,26 @@ def test_bottom_pressure_is_hydrostatic(start):
     rows = start.rows
     mean = rows[rows[:, 0] > 2.0, 1].mean()
     assert abs(mean - RHO_G_H) / RHO_G_H < 0.03, f"{mean:.0f} Pa against rho g h = {RHO_G_H:.0f} Pa"
+
+
+def test_probes_and_floor_force_read_hydrostatic_pressure(settled_run):
+    """scenes/still_water.toml's probes over the last second, within 2 % of hydrostatics: the
+    point 0.1 m up against rho g (h - y), h = 0.3 m the water's depth by volume (each particle
+    an l0 x l0 cell; measured 0.3 % low); the floor's wall row against rho g h, as the
+    bottom-pressure test (measured 1.7 % low); the floor's force against rho g h times its
+    length."""
+    run = settled_run
+    last = run.probes[:, 0] > 2.0
+    header = run.recorders["probes"].header
+    mid, floor = (run.probes[last, header.index(f"p_{name}")].mean() for name in ("mid_depth", "floor"))
+    expected_mid = RHO_G_H * (0.3 - 0.1) / 0.3
+    weight = RHO_G_H
+    assert abs(mid - expected_mid) / expected_mid < 0.02, f"{mid:.0f} Pa against {expected_mid:.0f} Pa"
+    assert abs(floor - weight) / weight < 0.02, f"{floor:.0f} Pa against {weight:.0f} Pa"
+    fx, fy = run.forces[last, 1].mean(), run.forces[last, 2].mean()
+    rows = len(run.recorders["forces"].walls[0][0])
+    assert rows == 30 and fx == 0.0  # the floor's 30 wall particles from x = 0.15 to 0.45 m; no sideways push
+    assert abs(-fy - weight * rows * run.l0) / (weight * rows * run.l0) < 0.02, f"{fy:.1f} N/m"
 
 
 def test_nothing_escapes_and_no_surface_inside(start):
