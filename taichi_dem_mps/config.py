@@ -772,6 +772,16 @@ def _probes(value, path):
     return probes
 
 
+@dataclass(frozen=True)
+class ImpactOutput:
+    """[output.impact]: one probe's pressure against Buchner's (2002) dam-break impact on a wall
+    (scenes/dam_break_impact.toml), as p / (rho g H) against t sqrt(g / H)."""
+    probe: str = key(check=choice(), unit="-", doc="the name of one of [[output.probes]]")
+    column_height: float = key(check=number(positive=True), unit="m", doc="the water column's height H")
+    force: str = key(None, check=choice(), unit="-", doc="the name of one of [[output.forces]], on the "
+                     "struck wall: its first rise is the surge's arrival", absent="none: no arrival time")
+
+
 def _times(value, path):
     return tuple(sorted(_number_list(value, path, minimum=0.0)))
 
@@ -796,6 +806,8 @@ class OutputConfig:
     forces: tuple = key((), check=Check(partial(_named_tables, ForceOutput), "array of tables",
                                         keys=table_keys(ForceOutput)), unit="-",
                         doc="wall forces per metre of width, written to forces.csv", absent="none")
+    impact: ImpactOutput = key(None, check=table(ImpactOutput), unit="-",
+                               doc="score a probe against Buchner's wall impact", absent="none: not scored")
     snapshots: tuple = key((), check=Check(_times, "array of floats", ">= 0, non-empty"), unit="s",
                            doc="times at which a PNG of the scene is written")
     checkpoint_interval: float = key(None, check=number(positive=True), unit="s",
@@ -865,6 +877,14 @@ def scene_from_dict(data, source=""):
                           f"here); got {scene.packing.fluid_time}")
     _check_geometry(scene)
     check_run_size(scene)
+    impact, names = scene.output.impact, [p.name for p in scene.output.probes]
+    if impact is not None and impact.probe not in names:
+        raise ConfigError(f"output.impact.probe: {impact.probe!r} is not one of [[output.probes]] "
+                          f"({', '.join(names) or 'the scene has none'})")
+    forces = [f.name for f in scene.output.forces]
+    if impact is not None and impact.force is not None and impact.force not in forces:
+        raise ConfigError(f"output.impact.force: {impact.force!r} is not one of [[output.forces]] "
+                          f"({', '.join(forces) or 'the scene has none'})")
     if scene.output.rebounds is not None and scene.output.rebounds.body >= len(scene.bodies):
         raise ConfigError(f"output.rebounds.body: the scene has {len(scene.bodies)} bodies, "
                           f"got {scene.output.rebounds.body}")

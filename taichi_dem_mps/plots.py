@@ -6,7 +6,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .references import dimensionless_front, front_error, martin_moyce_front  # noqa: E402
+from .references import buchner_p1, dimensionless_front, front_error, martin_moyce_front  # noqa: E402
 
 
 def finish(fig, ax, path, xlabel, ylabel, legend_loc):
@@ -63,6 +63,21 @@ def plot_gauges(path, lines, title=""):
     if title:
         ax.set_title(title)
     finish(fig, ax, path, "t (s)", r"$\eta$ (mm)", "upper right")
+
+
+def plot_impact(path, t_star, P, probe, scores):
+    """A wall probe against Buchner's (2002) P1, in his scaling, up to t sqrt(g/H) = 7."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    t_exp, p_exp = buchner_p1()
+    ax.plot(t_star, P, "-", color="tab:blue", lw=1, label=f"taichi-dem-mps, probe {probe}")
+    ax.plot(t_exp, p_exp, "o", color="k", mfc="none", ms=4, label="Buchner (2002), P1")
+    parts = [f"{what} {100 * scores[key]:+.1f} %" for what, key in (("surge arrives", "arrival_relative_error"),
+                                                                   (f"{probe} rises", "impact_relative_error"))
+             if scores[key] is not None]
+    ax.set_title("impact on the far wall" + (f": {', '.join(parts)} from the experiment's time" if parts else ""),
+                 fontsize=10)
+    ax.set_xlim(0, 7)
+    finish(fig, ax, path, r"$t\,\sqrt{g/H}$", r"$p / (\rho g H)$", "upper left")
 
 
 def plot_series(path, t, columns, ylabel, title="", scale=1.0):

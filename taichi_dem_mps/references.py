@@ -3,6 +3,10 @@
 ``data/martin_moyce_1952_surge_front.csv``: Martin & Moyce (1952), Phil. Trans. R. Soc. A 244,
 dam-break surge front, digitised values as commonly republished (copied from the project's
 shared reference set). Z = x/a from the back wall, T = t sqrt(2 g / a) for n^2 = 2.
+
+``data/buchner_2002_p1.csv``: Buchner (2002), PhD thesis, TU Delft: the pressure at probe P1,
+0.16 m up the far wall, as a 0.6 m high column 1.2 m wide collapses in a 3.22 m tank; digitised
+and published with TrixiParticles.jl's validation suite. t* = t sqrt(g / H), P = p / (rho g H).
 """
 
 import math
@@ -15,6 +19,58 @@ def _read(name):
     text = resources.files("taichi_dem_mps").joinpath("data", name).read_text()
     rows = [line.split(",") for line in text.splitlines() if line and not line.startswith("#")]
     return rows
+
+
+# A choice: a tenth of rho g H, above the experiment's scatter before the water arrives
+# (|P| <= 0.022) and far below the level it settles at after the impact (P = 0.54).
+IMPACT_LEVEL = 0.1
+# The quasi-static stretch between the impact and the return of the reflected jet, where the
+# experiment's P holds at 0.51-0.56 (t* 3.2-5.2 in data/buchner_2002_p1.csv).
+PLATEAU = (3.2, 5.2)
+
+
+def buchner_p1():
+    """(t*, P) arrays of Buchner's probe P1."""
+    t, p = np.array([(float(a), float(b)) for a, b in _read("buchner_2002_p1.csv")]).T
+    return t, p
+
+
+def first_rise(t, value, level):
+    """The first time ``value`` reaches ``level``, interpolated between samples; None if never."""
+    t, value = np.asarray(t), np.asarray(value)
+    above = np.flatnonzero(value >= level)
+    if not above.size:
+        return None
+    k = int(above[0])
+    if k == 0:
+        return float(t[0])
+    return float(t[k - 1] + (level - value[k - 1]) / (value[k] - value[k - 1]) * (t[k] - t[k - 1]))
+
+
+# A choice: the surge has arrived once the struck wall carries 1 % of the column's hydrostatic
+# load rho g H^2 / 2 (18 N/m for H = 0.6 m): more than a lone splash particle gives (rho g l0^2,
+# 4 N/m at l0 = 0.02 m), while a dry wall reads exactly 0.
+ARRIVAL_LOAD = 0.01
+
+
+def impact_scores(t_star, P, load=None):
+    """The impact at P1 against Buchner's: the first rise to IMPACT_LEVEL (t*), and the mean of
+    P over PLATEAU, simulated and measured, with their relative errors (None where the run has
+    none). With ``load`` (the struck wall's force over rho g H^2 / 2, at the same t*), also the
+    surge's arrival: its first rise to ARRIVAL_LOAD, against the experiment's impact time."""
+    t_exp, p_exp = buchner_p1()
+    rise_exp, rise = first_rise(t_exp, p_exp, IMPACT_LEVEL), first_rise(t_star, P, IMPACT_LEVEL)
+    arrival = None if load is None else first_rise(t_star, load, ARRIVAL_LOAD)
+    window = lambda t: (t >= PLATEAU[0]) & (t <= PLATEAU[1])  # noqa: E731
+    plateau_exp = float(p_exp[window(t_exp)].mean())
+    inside = window(np.asarray(t_star))
+    plateau = float(np.asarray(P)[inside].mean()) if inside.any() else None
+    return {"impact_t_star": rise, "experiment_impact_t_star": rise_exp,
+            "impact_relative_error": None if rise is None else (rise - rise_exp) / rise_exp,
+            "arrival_t_star": arrival,
+            "arrival_relative_error": None if arrival is None else (arrival - rise_exp) / rise_exp,
+            "plateau_P": plateau, "experiment_plateau_P": plateau_exp,
+            "plateau_relative_error": None if plateau is None else (plateau - plateau_exp) / plateau_exp}
 
 
 def martin_moyce_front(n2=2):

@@ -117,11 +117,33 @@ def report_series(sim, folder, series, recorders):
     if "body_height" in series:
         report["restitution_per_bounce"] = report_rebounds(folder, series["body_height"])
     report.update(report_landslide(sim, folder, series, recorders))
+    if out.impact is not None:
+        report["impact"] = report_impact(sim, folder, recorders, series, out.impact, g)
     for name, label, scale, unit in (("probes", "pressure", 1e-3, "kPa"), ("forces", "force per metre of width", 1e-3, "kN/m")):
         if name in series:
             report[name] = report_peaks(folder, name, recorders[name].header, series[name],
                                         f"{sim.scene.name}: {label}", f"{label} ({unit})", scale)
     return report
+
+
+def report_impact(sim, folder, recorders, series, impact, g):
+    """impact.png (the probe's p / (rho g H) against t sqrt(g / H), with Buchner's), and its
+    scores (references.impact_scores)."""
+    from .plots import plot_impact
+    from .references import impact_scores
+    rho = next(m.density for m in sim.layout.materials if m.phase == "water")
+    H = impact.column_height
+    probes = np.array(series["probes"])
+    t_star = probes[:, 0] * math.sqrt(g / H)
+    P = probes[:, recorders["probes"].header.index(f"p_{impact.probe}")] / (rho * g * H)
+    load = None
+    if impact.force is not None:
+        forces, header = np.array(series["forces"]), recorders["forces"].header
+        fx, fy = (forces[:, header.index(f"{c}_{impact.force}")] for c in ("Fx", "Fy"))
+        load = np.hypot(fx, fy) / (0.5 * rho * g * H * H)
+    scores = impact_scores(t_star, P, load)
+    plot_impact(folder / "impact.png", t_star, P, impact.probe, scores)
+    return scores
 
 
 def report_peaks(folder, name, header, rows, title, ylabel, scale):

@@ -24,7 +24,8 @@ EVERY_TABLE = {
                "clasts": [{"particles": 4, "count": 2}]}],
     "output": {"front": {}, "bottom_pressure": {}, "rebounds": {}, "gauges": {"x": [0.8], "level": 0.2},
                "slide": {"level": 0.2, "slope": 30.0}, "probes": [{"name": "p", "at": [0.8, 0.1]}],
-               "forces": [{"name": "floor", "segment": [[0.5, 0.0], [1.0, 0.0]]}]},
+               "forces": [{"name": "floor", "segment": [[0.5, 0.0], [1.0, 0.0]]}],
+               "impact": {"probe": "p", "column_height": 0.2, "force": "floor"}},
 }
 # The types the schema is made of, not tables of a scene file.
 SCHEMA_TYPES = (config.Check, config.Key, config.Region)
