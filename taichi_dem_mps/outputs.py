@@ -7,7 +7,10 @@ from which ``--resume`` continues.
 """
 
 import csv
+import os
 import shutil
+import socket
+import sys
 import tempfile
 from pathlib import Path
 
@@ -39,6 +42,61 @@ def result_folder(scene, args):
     except OSError as err:
         raise ConfigError(f"--out: cannot write in {target.parent}: {err.strerror or err}") from None
     return target
+
+
+class OutputLock:
+    """Holds ``.NAME.lock`` beside a run's target while the run writes: two runs into one folder
+    would overwrite each other's partial files. The lock names its holder's pid and host; a
+    second run into a folder whose holder lives is refused (ConfigError), and a lock left by a
+    process of this host that is gone (a SIGKILL) is taken over, with a message. The lock goes
+    when the run ends, however it ends."""
+
+    def __init__(self, target):
+        self.target = target
+        self.path = target.parent / f".{target.name}.lock"
+        self.held = False
+
+    def __enter__(self):
+        me = f"{os.getpid()} {socket.gethostname()}"
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                self._take_over_if_stale()
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(me + "\n")
+            self.held = True
+            return self
+        raise ConfigError(f"--out: {self.path} could not be taken")
+
+    def _take_over_if_stale(self):
+        try:
+            pid, host = self.path.read_text().split()
+        except (OSError, ValueError):  # gone meanwhile, or half-written: treat as stale
+            pid, host = "0", socket.gethostname()
+        if host != socket.gethostname() or pid_alive(int(pid)):
+            raise ConfigError(f"--out: another run (pid {pid} on {host}) is writing into {self.target}; "
+                              f"wait for it to end, or choose another --out")
+        print(f"taking over {self.path}: its run (pid {pid}) is no longer running", file=sys.stderr)
+        self.path.unlink(missing_ok=True)
+
+    def __exit__(self, *exc):
+        if self.held:
+            self.path.unlink(missing_ok=True)
+        return False
+
+
+def pid_alive(pid):
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process: alive
+        return True
+    return True
 
 
 def partial_folder(target):

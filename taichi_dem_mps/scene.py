@@ -21,8 +21,9 @@ from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
 from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal
-from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, Stopped, partial_folder, prepare_work_folder, publish,
-                      result_folder, stopped, write_all_series, write_final_state)
+from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, OutputLock, Stopped, partial_folder,
+                      prepare_work_folder, publish, result_folder, stopped, write_all_series,
+                      write_final_state)
 from .schedule import Progress, Schedule, initial_series, simulate
 from .summary import format_profile, report_series, run_summary, snapshot_entries, write_summary
 from .vulkan import VulkanMissing
@@ -77,20 +78,21 @@ def run(args):
         # refused at once, without Taichi's banner.
         from .checkpoint import describe
         description = describe(scene, run_settings(args))
-        work = partial_folder(target)
-        ckpt = prepare_work_folder(work, args, description)
-        try:
-            with RaiseOnSignal():
-                scene_run = SceneRun(scene, args, work, description, ckpt, discs)
-        except BaseException:
-            # A fresh run refused before its first step leaves nothing behind; once it steps (or
-            # when it resumes) its folder stays for --resume.
-            if ckpt is None:
-                shutil.rmtree(work, ignore_errors=True)
-            raise
-        scene_run.simulate()
-        summary = scene_run.write()
-        publish(work, target)
+        with OutputLock(target):
+            work = partial_folder(target)
+            ckpt = prepare_work_folder(work, args, description)
+            try:
+                with RaiseOnSignal():
+                    scene_run = SceneRun(scene, args, work, description, ckpt, discs)
+            except BaseException:
+                # A fresh run refused before its first step leaves nothing behind; once it steps
+                # (or when it resumes) its folder stays for --resume.
+                if ckpt is None:
+                    shutil.rmtree(work, ignore_errors=True)
+                raise
+            scene_run.simulate()
+            summary = scene_run.write()
+            publish(work, target)
     finally:
         if discs is not None:
             discs.close()

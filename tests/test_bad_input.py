@@ -165,3 +165,37 @@ def test_out_where_nothing_can_be_written_is_refused_before_the_run(tmp_path):
     proc = run_cli("drop_test", "--out", "/proc/taichi_dem_mps_test/run", "--duration", "0.01", "--no-video")
     assert proc.returncode == 2, proc.stderr
     assert "--out: cannot write in /proc/taichi_dem_mps_test" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def lock_of(out, pid):
+    import socket
+    lock = out.parent / f".{out.name}.lock"
+    lock.write_text(f"{pid} {socket.gethostname()}\n")
+    return lock
+
+
+def test_a_second_run_into_a_folder_being_written_is_refused(tmp_path):
+    """A live holder (here a sleeping process standing in for a running run) keeps its lock:
+    the second run exits 2 naming it, and touches nothing."""
+    holder = subprocess.Popen(["sleep", "60"])
+    try:
+        out = tmp_path / "out"
+        lock = lock_of(out, holder.pid)
+        proc = run_cli("dam_break", "--out", out, "--duration", "0.01", "--no-video")
+        assert_refused(proc, f"--out: another run (pid {holder.pid} on ", out)
+        assert lock.read_text().split()[0] == str(holder.pid)
+        assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock"]
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_lock_left_by_a_killed_run_is_taken_over_and_released(tmp_path):
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    out = tmp_path / "out"
+    lock = lock_of(out, gone.pid)
+    proc = run_cli("dam_break", "--out", out, "--duration", "0.01", "--no-video", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert f"taking over {lock}: its run (pid {gone.pid}) is no longer running" in proc.stderr
+    assert (out / "summary.json").is_file() and not lock.exists()
