@@ -46,13 +46,17 @@ class BottomPressure:
             raise ConfigError("output.bottom_pressure.x: no bottom wall particle under the fluid in that range")
         y0 = lay.x[under, 1].max()
         self.rows = np.flatnonzero(under & (np.abs(lay.x[:, 1] - y0) < 0.25 * l0))
-        # the weight of the fluid columns over the row, per unit area: sum rho g l0 over each
-        # column (rho_w g h_w + rho_s g h_s for layers), averaged over the row's columns
+        # the weight of the fluid over the row, per unit area: sum rho g l0^2 over the fluid
+        # particles above the row's span (each row particle's l0-wide cell), over the span's
+        # width (rho_w g h_w + rho_s g h_s for layers). On the lattice it is each column's sum;
+        # in a settled start, whose particles have left the lattice's columns, it still is
+        # the weight (counting particles within a quarter spacing of each column read 12 % low).
         rho = np.array([m.density for m in lay.materials])
         g = abs(sim.scene.gravity[1])
-        xs = lay.x[self.rows, 0]
-        weight = [(rho[lay.material[fluid & (np.abs(lay.x[:, 0] - x) < 0.25 * l0)]] * g * l0).sum() for x in xs]
-        self.hydrostatic = float(np.mean(weight))
+        xs = np.sort(lay.x[self.rows, 0])
+        lo, hi = xs[0] - 0.5 * l0, xs[-1] + 0.5 * l0
+        over = fluid & (lay.x[:, 0] >= lo) & (lay.x[:, 0] < hi)
+        self.hydrostatic = float((rho[lay.material[over]] * g * l0 * l0).sum() / (len(xs) * l0))
 
     def sample(self, t, snap):
         return (t, float(snap["p"][self.rows].mean()))
