@@ -330,6 +330,16 @@ PRESETS = {
                         "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.3,
                         "pressure_tolerance": 1e-3, "pressure_source": "density"},
              "dem": {"substeps": 40}, "packing": {"preset": "balanced"}},
+    # The best measured pressure scheme (python -m taichi_dem_mps.bench pressure, docs/validation.md):
+    # balanced with the mixed source (Tanaka & Masunaga 2010) at relaxation 0.01. Against balanced,
+    # still water's bottom-pressure noise falls from 1.7 to 0.7 % of rho g h, the dam-break impact's
+    # plateau at P1 from -35 to -24 %, and the paper's 5e-5 s step stays quiet (0.005 m/s against
+    # 0.42). No Khayyer-Gotoh correction added to it measured better: hl moves the impact 4 %
+    # later and leaves the plateau; cmps, gc and hs raise the noise 6-30x at this step.
+    "accurate": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
+                            "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.01,
+                            "pressure_tolerance": 1e-4, "pressure_source": "mixed"},
+                 "dem": {"substeps": 100}, "packing": {"preset": "balanced"}},
 }
 
 
@@ -403,23 +413,42 @@ class SolverConfig:
     max_speed: float = key(50.0, check=number(positive=True), unit="m/s",
                            doc="a moving particle faster than this stops the run with a report")
     # The dam break (tests/test_dam_break.py) is measured with "minimum".
-    pressure_gradient: str = key("minimum", check=choice(("minimum", "constraint")), unit="-",
+    pressure_gradient: str = key("minimum", check=choice(("minimum", "constraint", "cmps")), unit="-",
                                  doc="gradient of the correction step (mps.py): minimum (Koshizuka & "
-                                     "Oka 1996) or constraint (the number-density constraint force, "
+                                     "Oka 1996), constraint (the number-density constraint force, "
                                      "Suzuki et al. 2007; keeps still water at rest, "
-                                     "scenes/still_water.toml)")
+                                     "scenes/still_water.toml) or cmps (the antisymmetric gradient "
+                                     "of Khayyer & Gotoh 2008: conserves linear and angular momentum)")
+    # Off by default: the shipped scenes were measured without it.
+    gradient_correction: bool = key(False, check=BOOLEAN, unit="-",
+                                    doc="the corrective matrix of Khayyer & Gotoh (2011) in the "
+                                        "minimum gradient, whose pair term becomes p_j - p_i: exact "
+                                        "for a linear pressure field on any particle arrangement "
+                                        "(mps.py)")
+    laplacian: str = key("standard", check=choice(("standard", "hl")), unit="-",
+                         doc="Laplacian of the pressure equation (pressure.py): standard (Koshizuka & "
+                             "Oka 1996) or hl (the higher-order kernel of Khayyer & Gotoh 2010, "
+                             "normalised on the lattice)")
     # The paper's (SPEC 5.4). It feeds on l0/dt (solver.DENSITY_SOURCE_LARGEST_L0_OVER_DT): at
     # l0 = 0.01 m and dt = 5e-5 s it stirs settled still water to 0.29-0.44 m/s RMS in 0.3 s, where
     # the mixed source at relaxation 0.01 holds it at 0.0064 m/s (tests/test_still_water.py).
-    pressure_source: str = key("density", check=choice(("density", "mixed")), unit="-",
+    pressure_source: str = key("density", check=choice(("density", "mixed", "hs", "hs_ecs")), unit="-",
                                doc="source of the PPE (pressure.py): density, the number-density "
-                                   "deviation alone (SPEC 5.4, the paper's), or mixed (Tanaka & "
+                                   "deviation alone (SPEC 5.4, the paper's); mixed (Tanaka & "
                                    "Masunaga 2010), the velocity divergence of u* plus the deviation "
-                                   "weighed by relaxation")
+                                   "weighed by relaxation; hs, the number density's rate of change "
+                                   "(Khayyer & Gotoh 2009); hs_ecs, hs with the error-compensating "
+                                   "terms of Khayyer & Gotoh (2011). relaxation enters density and "
+                                   "mixed only")
 
 
 def _solver(table, path="solver"):
     cfg = _dataclass_table(SolverConfig, table, path)
+    if cfg.gradient_correction and cfg.pressure_gradient != "minimum":
+        # The matrix makes a difference form exact; the constraint and cmps forms sum p_i + p_j
+        # for their symmetry, which a per-particle matrix would break.
+        raise ConfigError(f"{path}.gradient_correction: needs pressure_gradient = \"minimum\" (the "
+                          f"difference form it corrects); got \"{cfg.pressure_gradient}\"")
     if cfg.re_laplacian < cfg.re_number_density:
         raise ConfigError(f"{path}.re_laplacian: must be >= re_number_density "
                           f"({cfg.re_number_density}); got {cfg.re_laplacian}")

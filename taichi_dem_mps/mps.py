@@ -46,6 +46,8 @@ class MPSConstants:
     # constraint-force pressure gradient (MPSStages.correct_by_pressure_gradient) so a linear
     # pressure field on a full lattice gives its exact gradient.
     sum_fx2: float
+    # The same sum over radius re_lap: normalises the higher-order Laplacian (laplacian = "hl").
+    sum_fx2_lap: float
 
     @classmethod
     def for_spacing(cls, l0, re_n_factor, re_lap_factor):
@@ -53,7 +55,8 @@ class MPSConstants:
         re_lap = re_lap_factor * l0
         n0, _ = lattice_constants(re_n, l0)
         n0_lap, lam = lattice_constants(re_lap, l0)
-        return cls(l0, re_n, re_lap, n0, n0_lap, lam, lattice_derivative_moment(re_n, l0))
+        return cls(l0, re_n, re_lap, n0, n0_lap, lam, lattice_derivative_moment(re_n, l0),
+                   lattice_derivative_moment(re_lap, l0))
 
 
 @ti.func
@@ -96,8 +99,10 @@ class MPSStages:
     """The MPS stages of one step (SPEC 5, steps 1, 3 and 5) on a particle store."""
 
     def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution,
-                 box, gradient="minimum"):
+                 box, gradient="minimum", gradient_correction=False, laplacian="standard"):
         self.gradient = gradient
+        self.gradient_correction = bool(gradient_correction)
+        self.laplacian = laplacian
         self.pt = particles
         self.cells = cells
         self.c = constants
@@ -127,6 +132,9 @@ class MPSStages:
         # 0, the full pair viscosity, until the first number density and after a list is rebuilt
         # between steps (lists_rebuilt).
         self.uniform_viscosity = ti.field(ti.i32, particles.n_particles)
+        if gradient == "cmps":
+            # p^_i, the minimum pressure over i and its neighbours (find_minimum_pressure)
+            self.p_hat = ti.field(particles.real, particles.n_particles)
 
     def lists_rebuilt(self):
         """The neighbour lists changed between steps (a clast added): the next explicit stage
@@ -269,13 +277,63 @@ class MPSStages:
         return s * DIM / self.c.n0
 
     @ti.func
-    def laplacian_weight(self, i, k):
-        """w(r, re_lap) of list pair k of particle i, from the geometry compute_number_density
-        stored."""
-        w = self.pair_w[i, k]
-        if ti.static(self.c.re_lap != self.c.re_n):
-            w = weight_of_inverse(self.pair_inv_r[i, k], self.c.re_lap)
-        return w
+    def pressure_laplacian_weight(self, i, k):
+        """L_ij of list pair k of particle i in the pressure equation's Laplacian,
+        <lap p>_i = sum_j L_ij (p_j - p_i), from the geometry compute_number_density stored
+        (solver.laplacian):
+
+        - "standard" (Koshizuka & Oka 1996): (2d / (lambda n0)) w(r, re_lap);
+        - "hl" (Khayyer & Gotoh 2010): the kernel d2w/dr2 - (1/r) dw/dr = 3 re/r^3 of the
+          divergence of the gradient, normalised like lambda normalises the standard one, so a
+          quadratic field on a full lattice gives its exact Laplacian: 2 re/r^3 / sum(F x^2)_lattice.
+          The paper's 1/n0 in place of that sum reads the Laplacian of a quadratic 1.86x high at
+          re = 3.1 l0 and 2.13x at 2.1 (the lattice sums of mps.lattice_derivative_moment), a
+          factor the pressure then carries wherever the source is a rate (hs, hs_ecs, mixed)."""
+        inv_r = self.pair_inv_r[i, k]
+        L = ti.cast(0.0, self.pt.real)
+        if ti.static(self.laplacian == "hl"):
+            if self.c.re_lap * inv_r > 1.0:
+                L = 2.0 * self.c.re_lap * inv_r * inv_r * inv_r / self.c.sum_fx2_lap
+        else:
+            w = self.pair_w[i, k]
+            if ti.static(self.c.re_lap != self.c.re_n):
+                w = weight_of_inverse(inv_r, self.c.re_lap)
+            L = 2.0 * DIM / (self.c.lam * self.c.n0_lap) * w
+        return L
+
+    @ti.func
+    def density_rate(self, i):
+        """(n_i, (1/n0) dn_i/dt) at the particles' present positions and velocities, over the
+        neighbours within re_n: dn/dt = sum_j w'(r_ij) (x_ij . u_ij) / r_ij with w' = -re/r^2,
+        x_ij = x_j - x_i, u_ij = u_j - u_i (Khayyer & Gotoh 2009). Fixed particles enter with
+        their velocity, as in velocity_divergence."""
+        xi = self.pt.x[i]
+        vi = self.pt.v[i]
+        n = ti.cast(0.0, self.pt.real)
+        rate = ti.cast(0.0, self.pt.real)
+        for k in range(self.cells.nbr_count[i]):
+            j = self.cells.nbr[i, k]
+            d = self.pt.x[j] - xi
+            r2 = d.dot(d)
+            if r2 > 0:
+                inv_r = 1.0 / ti.sqrt(r2)
+                if self.c.re_n * inv_r > 1.0:
+                    n += self.c.re_n * inv_r - 1.0
+                    rate -= self.c.re_n * inv_r * inv_r * inv_r * d.dot(self.pt.v[j] - vi)
+        return ti.Vector([n, rate / self.c.n0])
+
+    @ti.kernel
+    def find_minimum_pressure(self):
+        """p^_i of the cmps gradient: the least pressure over i and the pressure-carrying
+        particles within re_n of it, at the geometry compute_number_density stored."""
+        for i in self.pt.x:
+            p_min = self.pt.p[i]
+            if takes_pressure(self.pt.kind[i]):
+                for k in range(self.cells.nbr_count[i]):
+                    j = self.cells.nbr[i, k]
+                    if self.pair_w[i, k] > 0 and takes_pressure(self.pt.kind[j]):
+                        p_min = ti.min(p_min, self.pt.p[j])
+            self.p_hat[i] = p_min
 
     @ti.func
     def outside_box(self, x):
@@ -300,6 +358,19 @@ class MPSStages:
           ~6 J/m into it in 1 s. Every neighbour within re_n enters, dummies with their
           extrapolated pressure (extrapolate_dummy_pressure), and p_i + p_j >= 0 keeps every
           pair repulsive.
+        - "cmps" (Khayyer & Gotoh 2008): (d/n0) sum_j ((p_i + p_j) - (p^_i + p^_j)) r_ij w_ij / r^2,
+          p^ the minimum of find_minimum_pressure. The pair term is symmetric and r_ij is not, so
+          the pressure forces of a pair are equal, opposite and along the line between them: a
+          body of fluid keeps its linear and angular momentum. On a full lattice a linear field's
+          p - p^ is the same everywhere, and the sum gives no gradient: the hydrostatic head is
+          carried by the arrangement the pressure compresses the particles into.
+
+        ``gradient_correction`` (Khayyer & Gotoh 2011) turns the minimum form into
+        C_i sum_j (p_j - p_i) r_ij w_ij / r^2 with C_i = (sum_j w_ij r_ij r_ij^T / r^2)^-1 over the
+        same pairs, which is exact for a linear field on any arrangement, the free surface's
+        one-sided neighbourhoods included. A particle whose matrix is near singular (determinant
+        below a hundredth of the full lattice's (n0/d)^2: a choice, a splash with a few
+        neighbours on one line) keeps Koshizuka's form.
 
         A body member does not take pressure from wall and dummy particles: against a wall the
         DEM contact is the solid's response, and a wall drawn on the lattice as a staircase
@@ -312,6 +383,7 @@ class MPSStages:
         (NaN fails every comparison) and those outside the box."""
         coef = DIM / self.c.n0
         coef_c = 1.0 / self.c.sum_fx2
+        det_min = 0.01 * (self.c.n0 / DIM) ** 2
         self.close_rate[None] = 0.0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
@@ -324,6 +396,7 @@ class MPSStages:
                 p_min = self.pt.p[i]
                 weighted_p = ti.Vector.zero(self.pt.real, DIM)
                 weighted = ti.Vector.zero(self.pt.real, DIM)
+                moment = ti.Matrix.zero(self.pt.real, DIM, DIM)  # sum e r^T, the corrective matrix's inverse
                 rate = ti.cast(0.0, self.pt.real)
                 for k in range(self.cells.nbr_count[i]):
                     j = self.cells.nbr[i, k]
@@ -343,12 +416,22 @@ class MPSStages:
                         if near and takes_pressure(self.pt.kind[j]):
                             e = d * (w * inv_r * inv_r)
                             p_min = ti.min(p_min, self.pt.p[j])
-                            weighted_p += self.pt.p[j] * e
+                            if ti.static(self.gradient == "cmps"):
+                                weighted_p += (self.pt.p[j] - self.p_hat[j]) * e
+                            else:
+                                weighted_p += self.pt.p[j] * e
                             weighted += e
+                            if ti.static(self.gradient_correction):
+                                moment += e.outer_product(d)
                 if ti.static(self.gradient == "constraint"):
                     grad = coef_c * (weighted_p + self.pt.p[i] * weighted)
+                elif ti.static(self.gradient == "cmps"):
+                    grad = coef * (weighted_p + (self.pt.p[i] - self.p_hat[i]) * weighted)
                 else:
                     grad = coef * (weighted_p - p_min * weighted)
+                    if ti.static(self.gradient_correction):
+                        if moment.determinant() > det_min:
+                            grad = moment.inverse() @ (weighted_p - self.pt.p[i] * weighted)
                 ti.atomic_max(self.close_rate[None], rate)
             self.pt.pressure_dv[i] = -dt[None] / self.pt.rho[i] * grad
         self.u_max[None] = 0.0

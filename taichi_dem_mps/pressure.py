@@ -20,6 +20,20 @@ divergence of u* asks of the step only what it can do, and the small density ter
 volume from drifting. n* already holds the step's compression, so the divergence counts
 (1 + gamma) times against n^k's form: 1 % at the gamma that form takes (0.01).
 
+With ``source = "hs"`` (Khayyer & Gotoh 2009) it is the number density's rate of change at
+(r*, u*), the time derivative of the density form's own quantity:
+
+    (1/(n0 dt)) dn*_i/dt
+
+and ``"hs_ecs"`` (Khayyer & Gotoh 2011) adds the error-compensating terms, each weighed by the
+other error's size at the start of the step (superscript k), so that neither acts where the
+flow is already right:
+
+    |e^k| (1/(n0 dt)) dn^k_i/dt + |(dt/n0) dn^k_i/dt| (1/dt^2) e^k,   e^k = (n^k_i - n0)/n0
+
+Neither takes the relaxation. The sign convention is the density form's: a particle whose
+neighbourhood is compressed, or is being compressed, gets a positive source.
+
 Solved with preconditioned conjugate gradients in kernels, warm-started from the last step's
 pressure, to a relative residual <= tolerance (|b - Ap| / |b| for the per-phase driver; the same
 for the SSOR-split system in the one-kernel driver). Two drivers, each with the storage it reads:
@@ -31,7 +45,7 @@ phase with a Jacobi preconditioner (GPU, large systems), on full rows by particl
 import taichi as ti
 
 from .failures import SimulationFailure
-from .particles import DIM, is_moving, takes_pressure
+from .particles import is_moving, takes_pressure
 
 # SSOR relaxation of the one-kernel solver's preconditioner: iterations are flat between 1.3 and
 # 1.6 on the dam break (21 and 19 against Jacobi's 56); the middle of that range.
@@ -52,9 +66,12 @@ class PressureSolver:
         self.max_iterations = int(max_iterations)
         self.reference_density = float(reference_density)
         self.one_kernel = bool(one_kernel)
-        self.source_form = source  # "density" or "mixed": see the module's docstring
+        self.source_form = source  # solver.pressure_source: see the module's docstring
         n = particles.n_particles
         real = particles.real
+        if source == "hs_ecs":
+            self.n_start = ti.field(real, n)
+            self.rate_start = ti.field(real, n)
         self.unknown = ti.field(ti.i32, n)
         self.diag = ti.field(real, n)
         self.b = ti.field(real, n)
@@ -118,12 +135,12 @@ class PressureSolver:
         return rho
 
     @ti.func
-    def coupling(self, i, k, lap):
+    def coupling(self, i, k):
         """c_ij of list pair k of particle i (0 where j carries no pressure)."""
         j = self.cells.nbr[i, k]
         c = 0.0
         if takes_pressure(self.pt.kind[j]):
-            c = lap * self.mps.laplacian_weight(i, k) / self.pair_density(i, j)
+            c = self.mps.pressure_laplacian_weight(i, k) / self.pair_density(i, j)
         return c
 
     @ti.func
@@ -138,11 +155,28 @@ class PressureSolver:
 
     @ti.func
     def source(self, i, dt):
-        inv_dt2 = 1.0 / (dt * dt)
-        b = self.relaxation * inv_dt2 * (self.pt.n[i] - self.c.n0) / self.c.n0
-        if ti.static(self.source_form == "mixed"):
-            b -= self.mps.velocity_divergence(i) / dt
+        b = ti.cast(0.0, self.pt.real)
+        if ti.static(self.source_form in ("density", "mixed")):
+            b = self.relaxation / (dt * dt) * (self.pt.n[i] - self.c.n0) / self.c.n0
+            if ti.static(self.source_form == "mixed"):
+                b -= self.mps.velocity_divergence(i) / dt
+        else:
+            b = self.mps.density_rate(i)[1] / dt
+            if ti.static(self.source_form == "hs_ecs"):
+                error = (self.n_start[i] - self.c.n0) / self.c.n0
+                rate = self.rate_start[i]
+                b += ti.abs(error) * rate / dt + ti.abs(rate * dt) * error / (dt * dt)
         return b
+
+    @ti.kernel
+    def measure_start_of_step(self):
+        """hs_ecs: each particle's number-density error and rate at the start of the step,
+        before the explicit stage moves it (the ECS terms' step k)."""
+        for i in self.pt.x:
+            if takes_pressure(self.pt.kind[i]):
+                n_rate = self.mps.density_rate(i)
+                self.n_start[i] = n_rate[0]
+                self.rate_start[i] = n_rate[1]
 
     def assemble(self, dt_field):
         """The system of this step, in the storage the chosen driver reads."""
@@ -156,7 +190,6 @@ class PressureSolver:
         """Full rows by particle, for the per-phase driver; rows that are not unknown read
         diag 1, b 0 and hold p = 0."""
         self.mark_unknowns()
-        lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
         for i in self.unknown:
             if self.unknown[i]:
                 diag = self.compressibility / (dt[None] * dt[None])
@@ -164,7 +197,7 @@ class PressureSolver:
                 upper = 0
                 last = self.cells.max_neighbours - 1
                 for k in range(self.cells.nbr_count[i]):
-                    c = self.coupling(i, k, lap)
+                    c = self.coupling(i, k)
                     diag += c
                     j = self.cells.nbr[i, k]
                     if self.stored(j, c):
@@ -209,13 +242,12 @@ class PressureSolver:
                     self.pt.p[i] = 0.0
             self.lower_needed[None] = start
             self.n_rows[None] = m if start <= self.capacity else 0  # solve() raises on the overflow
-        lap = 2.0 * DIM / (self.c.lam * self.c.n0_lap)
         for k in range(self.n_rows[None]):
             i = self.rows[k]
             diag = self.compressibility / (dt[None] * dt[None])
             e = self.lower_start[k]
             for s in range(self.cells.nbr_count[i]):
-                c = self.coupling(i, s, lap)
+                c = self.coupling(i, s)
                 diag += c
                 j = self.cells.nbr[i, s]
                 if j < i and self.stored(j, c):

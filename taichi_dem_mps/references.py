@@ -101,6 +101,16 @@ def front_error(t, front, a, g=9.81, t_min=0.84, z_max=3.9):
     return float(np.sqrt(np.mean(rel ** 2)))
 
 
+def led_front_error(t, front, a, g=9.81, largest=0.5, step=0.01):
+    """The lead dT (in T = t sqrt(2 g / a)) that best fits the front to the experiment's rows,
+    searched over 0..largest in steps of ``step``, and the RMS relative error so led
+    (front_error)."""
+    shifts = np.arange(0.0, largest + step / 2, step)
+    errors = [front_error(np.asarray(t) + s / math.sqrt(2 * g / a), front, a, g) for s in shifts]
+    best = int(np.argmin(errors))
+    return float(shifts[best]), errors[best]
+
+
 def heller_hager_wave_height(front_velocity, thickness, mass_per_width, depth, slope_deg, x,
                              rho_w=1000.0, g=9.81):
     """Heller & Hager (2010) estimate of the landslide wave height (m) at distance x (m) from

@@ -105,7 +105,8 @@ class Simulation:
                               close_radius=s.collision_distance * s.l0)
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
                              s.collision_distance * s.l0, s.collision_restitution, self.box,
-                             gradient=s.pressure_gradient)
+                             gradient=s.pressure_gradient, gradient_correction=s.gradient_correction,
+                             laplacian=s.laplacian)
         self.pressure = PressureSolver(self.particles, self.cells, self.mps, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
@@ -224,6 +225,8 @@ class Simulation:
         dt = self.stable_dt(self.mps.u_max[None], self.mps.close_rate[None])
         self.dt[None] = dt
         run = self.profile.run
+        if self.scene.solver.pressure_source == "hs_ecs":
+            run("density_error", self.pressure.measure_start_of_step)
         run("predict", self.mps.predict, self.dt)
         run("neighbour_search", self.cells.build)
         if self.scene.solver.collision_distance > 0:
@@ -232,6 +235,8 @@ class Simulation:
         self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
         if self.scene.solver.pressure_gradient == "constraint":
             run("dummy_pressure", self.mps.extrapolate_dummy_pressure, self.reference_density(self.layout))
+        elif self.scene.solver.pressure_gradient == "cmps":
+            run("minimum_pressure", self.mps.find_minimum_pressure)
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
         run("wall_guard", self.wall_guard.push_back)
         if self.bodies is not None:

@@ -50,6 +50,20 @@ CASES = {
 }
 
 
+# The pressure schemes (config.SolverConfig): a name that is no scheme, and a correction asked of
+# a gradient it does not correct.
+SCHEME_CASES = {
+    "unknown pressure source": (("dt = 1e-3", 'dt = 1e-3\npressure_source = "hs_esc"'),
+                                "solver.pressure_source: must be one of density, mixed, hs, hs_ecs; got 'hs_esc'"),
+    "unknown pressure gradient": (("dt = 1e-3", 'dt = 1e-3\npressure_gradient = "CMPS"'),
+                                  "solver.pressure_gradient: must be one of minimum, constraint, cmps; got 'CMPS'"),
+    "unknown laplacian": (("dt = 1e-3", 'dt = 1e-3\nlaplacian = "higher"'), "solver.laplacian: must be one of standard, hl; got 'higher'"),
+    "correction of the cmps gradient": (("dt = 1e-3", 'dt = 1e-3\npressure_gradient = "cmps"\ngradient_correction = true'),
+                                        'solver.gradient_correction: needs pressure_gradient = "minimum"'),
+}
+CASES.update(SCHEME_CASES)
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
     (old, new), needle = CASES[case]
@@ -58,7 +72,7 @@ def test_bad_scene_is_refused_by_the_loader(case, tmp_path):
         load_scene(path)
 
 
-@pytest.mark.parametrize("case", ["unknown key", "non-positive l0", "block outside the tank"])
+@pytest.mark.parametrize("case", ["unknown key", "non-positive l0", "block outside the tank", "unknown pressure source"])
 def test_cli_exits_2_with_a_message_and_writes_nothing(case, tmp_path):
     (old, new), needle = CASES[case]
     path = write_mutated(tmp_path, "dam_break", old, new)

@@ -9,7 +9,7 @@ import pytest
 from taichi_dem_mps.config import load_scene
 from taichi_dem_mps.diagnostics import SurgeFront
 from taichi_dem_mps.particles import WATER
-from taichi_dem_mps.references import dimensionless_front, front_error, martin_moyce_front
+from taichi_dem_mps.references import dimensionless_front, front_error, led_front_error, martin_moyce_front
 from taichi_dem_mps.solver import Simulation
 
 # dam_run, a module fixture, holds the Simulation its tests read (tests/conftest.py).
@@ -79,22 +79,13 @@ def test_surge_front_rms_error_within_15_percent(dam_run):
     assert error <= 0.15, f"RMS relative error {error:.3f}"
 
 
-def best_time_origin(t, front, a, largest=0.5, step=0.01):
-    """The lead dT (in T = t sqrt(2 g / a)) that best fits the front to the experiment's rows,
-    searched over 0..largest, and the RMS relative error so led."""
-    shifts = np.arange(0.0, largest + step / 2, step)
-    errors = [front_error(t + s / math.sqrt(2 * 9.81 / a), front, a) for s in shifts]
-    best = int(np.argmin(errors))
-    return float(shifts[best]), errors[best]
-
-
 def test_surge_front_is_the_experiments_curve_led_by_a_fitted_time_origin(dam_run):
     """With the time origin fitted (at most 0.3 in T) the RMS relative error is within 3 %,
     about one and a half particle spacings (one spacing is 1.9 % of Z in RMS over these rows).
     Measured: dT = 0.25, 1.8 %. The lead is gained between the first point and T = 0.84, where
     the experiment's front advances 0.11 a and ours 0.31 a."""
     a = dam_run.scene.output.front.column_width
-    lead, error = best_time_origin(dam_run.rows[:, 0], dam_run.rows[:, 1], a)
+    lead, error = led_front_error(dam_run.rows[:, 0], dam_run.rows[:, 1], a)
     assert lead <= 0.3, f"fitted time origin dT = {lead:.2f}"
     assert error <= 0.03, f"RMS {error:.3f} at dT = {lead:.2f}"
 

@@ -122,3 +122,98 @@ def test_uniform_viscosity_flag_matches_brute_force():
     expected = ~other.any(axis=1)
     assert (flag[idx] == expected).all()
     assert expected.any() and (~expected).any(), "the tank has both kinds of particle"
+
+
+# ----------------------------------------------------------------- the Khayyer-Gotoh corrections
+
+def jittered(sim, amplitude, seed=0):
+    """Moves every water particle by up to ``amplitude`` l0 in each direction (uniform, fixed
+    seed) and rebuilds the neighbour lists: a lattice no longer regular."""
+    rng = np.random.default_rng(seed)
+    x = sim.layout.x.copy()
+    water = sim.layout.kind == WATER
+    x[water] += rng.uniform(-amplitude, amplitude, (water.sum(), 2)) * sim.scene.solver.l0
+    sim.particles.x.from_numpy(x.astype(sim.particles.x.to_numpy().dtype))
+    sim.cells.build()
+    return x
+
+
+def pressure_correction_impulses(sim, p):
+    """The correction stage's velocity change of every particle for pressures p (dt = 1)."""
+    sim.particles.p.from_numpy(p.astype(sim.particles.p.to_numpy().dtype))
+    sim.particles.v.fill(0)
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    if sim.scene.solver.pressure_gradient == "cmps":
+        sim.mps.find_minimum_pressure()
+    sim.mps.correct_by_pressure_gradient(sim.dt)
+    return sim.particles.pressure_dv.to_numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("form", ["cmps", "minimum"])
+def test_cmps_conserves_momentum_of_a_free_cloud(precision, form):
+    """A cloud of water 0.1 m from every wall (no fixed particle within reach), jittered, with
+    random pressures: the cmps pair forces are equal and opposite along the line of centres,
+    so the cloud's linear and angular momentum stay as they were to round-off; Koshizuka's
+    minimum form, the control, breaks both."""
+    data = scene_dict(precision=precision, pressure_gradient=form)
+    data["gravity"] = [0.0, 0.0]
+    data["fluids"] = [{"material": "water", "box": [[0.1, 0.1], [0.3, 0.25]]}]
+    sim = Simulation(scene_from_dict(data))
+    sim.dt[None] = 1.0
+    x = jittered(sim, 0.2)
+    water = sim.layout.kind == WATER
+    p = np.where(water, np.random.default_rng(1).uniform(0.0, 2000.0, len(x)), 0.0)
+    dv = pressure_correction_impulses(sim, p)[water]
+    m = 1000.0 * sim.scene.solver.l0 ** 2  # kg/m: every particle has the same volume l0^2
+    r = x[water] - x[water].mean(axis=0)
+    linear = np.abs((m * dv).sum(axis=0)).max()
+    angular = abs((m * (r[:, 0] * dv[:, 1] - r[:, 1] * dv[:, 0])).sum())
+    # the scale of what cancels: one particle's impulse, and its moment about the centre
+    scale = m * np.abs(dv).max()
+    eps = 1e-5 if precision == "float32" else 1e-12
+    if form == "cmps":
+        assert linear < eps * scale * len(dv), f"linear momentum {linear:.3g} against {scale:.3g}"
+        assert angular < eps * scale * len(dv) * 0.1, f"angular momentum {angular:.3g}"
+    else:
+        assert linear > 1e-3 * scale and angular > 1e-4 * scale
+
+
+@pytest.mark.parametrize("correction", [True, False])
+def test_corrected_gradient_of_linear_field_on_a_jittered_lattice(precision, correction):
+    """With the corrective matrix the minimum form's gradient of a linear field is exact to
+    round-off on a lattice jittered by 0.2 l0; without it, the control, it is off by percents."""
+    sim = build(precision, gradient_correction=correction)
+    x = jittered(sim, 0.2)
+    a = np.array([300.0, -1200.0])  # Pa/m
+    p = 2000.0 + x @ a
+    sim.particles.rho.fill(1.0)
+    grad = -pressure_correction_impulses(sim, p)[interior(sim)]
+    err = np.abs(grad - a).max() / np.abs(a).max()
+    if correction:
+        assert err < (1e-3 if precision == "float32" else 1e-9), f"gradient off by {err:.3g}"
+    else:
+        assert err > 0.01, f"the uncorrected gradient is off by only {100 * err:.3f} %"
+
+
+def ppe_laplacian_errors(precision, laplacian, amplitude):
+    """RMS relative error of the PPE matrix's Laplacian of x^2 + 2 y^2 (lap = 6) over the
+    interior, on the lattice jittered by ``amplitude`` l0. The surface threshold is lowered so
+    that no jittered interior particle is taken for the free surface (whose rows hold p = 0)."""
+    sim = build(precision, compressibility=0.0, laplacian=laplacian, surface_beta=0.5)
+    x = jittered(sim, amplitude)
+    sim.mps.compute_number_density(sim.scene.solver.surface_beta)
+    ps = sim.pressure
+    ps.assemble_rows(sim.dt)
+    phi = x[:, 0] ** 2 + 2 * x[:, 1] ** 2
+    ps.d.from_numpy(phi.astype(ps.d.to_numpy().dtype))
+    ps.apply_matrix()
+    lap = -ps.Ad.to_numpy().astype(np.float64)[interior(sim)] * 1000.0
+    return np.sqrt(np.mean((lap - 6.0) ** 2)) / 6.0
+
+
+def test_higher_order_laplacian_is_exact_on_the_lattice(precision):
+    """The HL kernel, normalised on the lattice, gives a quadratic field's Laplacian exactly on a
+    full lattice, as the standard one does (the paper's 1/n0 normalisation reads it 1.86x high
+    at re = 3.1 l0: the pressure.py docstring)."""
+    err = ppe_laplacian_errors(precision, "hl", 0.0)
+    assert err < (1e-4 if precision == "float32" else 1e-10), f"HL off by {100 * err:.3g} %"

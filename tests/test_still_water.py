@@ -31,7 +31,8 @@ AT_REST = 0.01  # m/s RMS: the bound of the 60 s still-water test (tests/test_ex
 
 
 def run_for(scene, layout=None, duration=3.0):
-    """Sampled every 10 ms: t, bottom pressure, kinetic energy, RMS speed; with the largest
+    """Sampled every 10 ms: t, bottom pressure, kinetic energy, RMS speed, the RMS number-density
+    error (n* - n0)/n0 of the water off the free surface; with the largest
     count of deep free-surface flags after 0.5 s, of escapes, and the final largest drift.
     One thread, so the run is the same every time: on two threads the float sums land in
     another order each run, and three runs of the settled start read the last second's bottom
@@ -52,8 +53,11 @@ def run_for(scene, layout=None, duration=3.0):
         snap = sim.particles.snapshot()
         finite &= bool(np.isfinite(snap["x"]).all() and np.isfinite(snap["p"]).all())
         x, v = snap["x"][water], snap["v"][water]
+        inside = snap["surface"][water] == 0
+        n_error = (snap["n"][water][inside] - sim.constants.n0) / sim.constants.n0
         rows.append((sim.t, recs["bottom_pressure"].sample(sim.t, snap)[1],
-                     recs["energy"].sample(sim.t, snap)[1], np.sqrt((v ** 2).sum(axis=1).mean())))
+                     recs["energy"].sample(sim.t, snap)[1], np.sqrt((v ** 2).sum(axis=1).mean()),
+                     np.sqrt(np.mean(n_error ** 2))))
         if "probes" in recs:
             probes.append(recs["probes"].sample(sim.t, snap))
             forces.append(recs["forces"].sample(sim.t, snap))
@@ -207,3 +211,35 @@ def test_the_mixed_source_holds_the_water_at_a_short_step(settled_layout):
     mean = p[last].mean()
     assert abs(mean - RHO_G_H) / RHO_G_H < 0.03, f"{mean:.0f} Pa against rho g h = {RHO_G_H:.0f} Pa"
     assert run.drift < 1.0, f"max drift {run.drift:.2f} l0"
+
+
+
+@pytest.fixture(scope="module")
+def coarse_short_step(coarse_settled):
+    """The coarse settled water for 0.3 s at dt = 1e-4 s (l0/dt 200 m/s, the paper's ratio), on
+    the density source and on hs_ecs: the RMS number-density error every 10 ms."""
+    scene, layout = coarse_settled
+    rows = {}
+    for source in ("density", "hs_ecs"):
+        solver = dataclasses.replace(scene.solver, dt=1e-4, pressure_source=source)
+        rows[source] = run_for(dataclasses.replace(scene, solver=solver), layout, duration=0.3).rows[:, 4]
+    return rows
+
+
+def test_the_error_compensating_source_holds_the_number_density_closer_than_density(coarse_short_step):
+    """hs_ecs (Khayyer & Gotoh 2011) where the density source stirs the water: the interior's RMS
+    number-density error stays below the density source's. Measured over 0.3 s: 0.41-0.98 %
+    against 1.5-1.7 %; hs alone reads the same to 0.01 % (the ECS terms weigh each error by the
+    other, and both are small)."""
+    ecs, density = coarse_short_step["hs_ecs"], coarse_short_step["density"]
+    assert ecs.max() < density.min(), f"{ecs.max():.4f} against {density.min():.4f}"
+
+
+@pytest.mark.xfail(strict=True, reason="measured: hs_ecs's error grows 0.41 -> 0.98 % in 0.3 s "
+                                       "(+16 % over the last third); nothing in it restores n0")
+def test_the_error_compensating_sources_number_density_error_stays_bounded(coarse_short_step):
+    """The issue's property: the error stops growing (the last third's mean within 5 % of the
+    middle third's)."""
+    ecs = coarse_short_step["hs_ecs"]
+    third = len(ecs) // 3
+    assert ecs[2 * third:].mean() <= 1.05 * ecs[third:2 * third].mean()
