@@ -53,3 +53,15 @@ def test_impact_names_a_probe_and_a_force_of_the_scene(tmp_path):
         path.write_text(text.replace(old, new, 1))
         with pytest.raises(ConfigError, match=needle):
             load_scene(path)
+
+
+def test_the_benchs_noise_is_the_scatter_about_a_moving_mean():
+    """bench pressure's noise (pressure_bench.moving_mean_noise): a slow swing reads none of
+    itself, white noise of sd s reads s (less its share in each 10 ms window's mean)."""
+    from taichi_dem_mps.pressure_bench import moving_mean_noise
+    t = np.arange(0.0, 2.0, 1e-3)
+    slow = 100.0 * np.sin(2 * np.pi * t)  # a 1 s period against a 10 ms window
+    assert moving_mean_noise(t, slow) < 0.01 * 100.0
+    white = np.random.default_rng(0).normal(0.0, 5.0, t.size)
+    window = 11  # samples within +/- 5 ms
+    assert moving_mean_noise(t, slow + white) == pytest.approx(5.0 * math.sqrt(1 - 1 / window), rel=0.05)
