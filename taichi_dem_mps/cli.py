@@ -107,7 +107,9 @@ def apply_overrides(scene, args):
     if (args.vtk or not args.no_video) and scene.duration * args.fps > MAX_RECORDS:
         raise ConfigError(f"--fps: {args.fps:g} frames/s over {scene.duration:g} s makes more than "
                           f"{MAX_RECORDS:,} frames")
-    check_run_size(scene)
+    warning = check_run_size(scene)
+    if warning:
+        print(warning, file=sys.stderr)
     if args.threads is not None and args.threads < 1:
         raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
     return scene

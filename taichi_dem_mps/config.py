@@ -17,6 +17,8 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 from functools import partial
 from pathlib import Path
 
+from . import memory
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -29,9 +31,8 @@ class ConfigError(ValueError):
     """A scene the program cannot run; the message names the key and what is allowed."""
 
 
-# Sizes no run can reach, refused when the scene is read, before anything is allocated.
-# A choice: 50 million sites take ~1.6 GB for their coordinates and masks alone.
-MAX_LATTICE_SITES = 50_000_000
+# Sizes no run can reach are refused when the scene is read, before anything is allocated:
+# a run's memory against the machine's (memory.py), and:
 # A choice: far past any run's needs (the shipped dam break records 100 samples in its 1 s).
 MAX_RECORDS = 1_000_000
 MAX_KERNEL_INT = 2 ** 31 - 1  # Taichi kernels take 32-bit integer arguments
@@ -915,14 +916,13 @@ def _check_geometry(scene):
 
 
 def check_run_size(scene):
-    """Refuse a scene whose lattice or output schedule no run could hold (checked again after
-    command-line overrides)."""
-    (wx0, wy0), (wx1, wy1) = tank_bounds(scene)
+    """Refuse a scene whose memory or output schedule no run here could hold (checked again
+    after command-line overrides). Returns a warning (None if there is none to give) for a run
+    that would take more than half the memory available."""
+    tank = tank_bounds(scene)
+    (wx0, wy0), (wx1, wy1) = tank
     l0 = scene.solver.l0
     sites = (wx1 - wx0) / l0 * ((wy1 - wy0) / l0)  # a float: inf rather than a huge integer
-    if sites > MAX_LATTICE_SITES:
-        raise ConfigError(f"solver.l0: {l0:g} m makes {sites:.3g} lattice sites in the tank, more than "
-                          f"{MAX_LATTICE_SITES:,}; choose a coarser spacing")
     for k, body in enumerate(scene.bodies):
         if body.particles > sites:
             raise ConfigError(f"bodies[{k}].particles: {body.particles} particles do not fit in the "
@@ -933,6 +933,27 @@ def check_run_size(scene):
         if interval is not None and scene.duration / interval > MAX_RECORDS:
             raise ConfigError(f"{key}: {interval:g} s over duration = {scene.duration:g} s makes "
                               f"{scene.duration / interval:.3g} records, more than {MAX_RECORDS:,}")
+    return check_memory(scene, tank)
+
+
+def check_memory(scene, tank):
+    """Refuse a run whose memory estimate is above what the machine has available, naming both
+    and a spacing that fits; a warning (or None) above half of it."""
+    limit = memory.available_bytes()
+    if limit is None:  # neither /proc/meminfo nor sysconf: nothing to compare with
+        return None
+    need = memory.estimate(scene, tank)
+    l0 = scene.solver.l0
+    said = (f"solver.l0 = {l0:g} m: the run needs about {need.bytes / 1e9:.1f} GB of memory "
+            f"({need.particles:,.0f} particles), {{}} the {limit / 1e9:.1f} GB available")
+    if need.bytes > limit:
+        fits = memory.fitting_spacing(scene, tank, limit)
+        hint = f"choose a coarser --l0 ({fits:.2g} m fits)" if fits else "choose a coarser --l0"
+        raise ConfigError(f"{said.format('more than')}; {hint}")
+    if need.bytes > limit / 2:
+        return (f"warning: {said.format('more than half of')}; close other programs, or choose a "
+                f"coarser --l0")
+    return None
 
 
 def tank_bounds(scene):
