@@ -20,6 +20,7 @@ from .cli import positive_int
 from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import BackendMissing, SimulationFailure
+from .interrupts import exits_cleanly
 from .outputs import REPO_RENDERS
 from .scene import EXIT_NO_DEVICE
 from .solver import Simulation, StageProfile
@@ -111,6 +112,8 @@ def threads_option(text):
     return None if text == "all" else positive_int(text, "a whole number >= 1 or 'all'")
 
 
+@exits_cleanly("the figures printed so far stand; bench presets and tradeoff keep the runs they "
+               "finished and the same command runs the rest")
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m taichi_dem_mps.bench")
     sub = ap.add_subparsers(dest="what", required=True)

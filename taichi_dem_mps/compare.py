@@ -27,7 +27,7 @@ import numpy as np
 from .cli import positive_int
 from .config import ConfigError
 from .failures import SimulationFailure
-from .interrupts import Interrupted
+from .interrupts import exits_cleanly
 from .outputs import CACHE_DIR, EXIT_FAILED, REPO_RENDERS
 
 SCENES = ("sediment_fluid", "sediment_fluid_cobbles", "sediment_fluid_cobbles_gravel", "cobbles")
@@ -195,6 +195,7 @@ def headline_table(table, seeds):
     return "\n".join(lines) + "\n"
 
 
+@exits_cleanly("the finished runs are kept; the same command runs the rest")
 def main(argv=None):
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
@@ -202,9 +203,6 @@ def main(argv=None):
     except (ConfigError, SimulationFailure) as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_FAILED if isinstance(err, SimulationFailure) else 2
-    except Interrupted as err:
-        print(f"{err}: the finished runs are kept; the same command runs the rest", file=sys.stderr)
-        return err.exit_code
     first = args.seeds[0]
     summaries = [by_seed[first][name] for name in SCENES]
     folders = [run_folder(args.renders, name, first) for name in SCENES]

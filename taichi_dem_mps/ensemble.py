@@ -39,7 +39,7 @@ import numpy as np
 
 from .cli import OneLineErrors, parse_args as scene_args, positive_int, run_flags, scene_from_args
 from .config import PRESETS, ConfigError
-from .interrupts import Interrupted, RaiseOnSignal
+from .interrupts import Interrupted, RaiseOnSignal, exits_cleanly
 from .members import run_member, stop_members
 from .outputs import CACHE_DIR, EXIT_FAILED, REPO_RENDERS
 from .summary import rounded
@@ -352,6 +352,7 @@ def workers_default(threads):
     return max(len(os.sched_getaffinity(0)) // threads, 1) if threads else 1
 
 
+@exits_cleanly("the finished members are kept; the same command runs the rest")
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)

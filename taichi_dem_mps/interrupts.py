@@ -6,7 +6,9 @@ finishes the step it is in, writes a checkpoint, closes its CSV and video files 
 then go back to the previous ones, so a second signal stops the process at once.
 """
 
+import functools
 import signal
+import sys
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -39,6 +41,9 @@ class StopOnSignal:
     def __call__(self):
         return self.signum is not None
 
+    def name(self):
+        return signal.Signals(self.signum).name
+
     def _ask(self, signum, frame):
         self.signum = signum
         self._restore()
@@ -70,3 +75,27 @@ class RaiseOnSignal:
     @staticmethod
     def _raise(signum, frame):
         raise Interrupted(signum)
+
+
+def exits_cleanly(kept):
+    """Decorator for a command's ``main``: SIGINT (Ctrl-C) or SIGTERM anywhere in it, outside
+    a phase that handles them itself (a run's stepping saves a checkpoint first), ends it with
+    one line, the signal's name and ``kept`` (what the command leaves and how to go on), and
+    exit status 128 + the signal number, instead of a KeyboardInterrupt traceback or, for
+    SIGTERM, a silent death. A KeyboardInterrupt from before the handlers were in place (or
+    from a library that put its own back) ends the same way."""
+    def wrap(main):
+        @functools.wraps(main)
+        def run(*args, **kwargs):
+            try:
+                with RaiseOnSignal():
+                    return main(*args, **kwargs)
+            except Interrupted as err:
+                signum = err.signum
+            except KeyboardInterrupt:
+                signum = signal.SIGINT
+            stop = Interrupted(signum)
+            print(f"{stop}; {kept}", file=sys.stderr)
+            return stop.exit_code
+        return run
+    return wrap

@@ -28,6 +28,7 @@ from . import runtime
 from .config import SCENES_DIR, ConfigError, load_scene, tank_bounds
 from .diagnostics import WaveGauges
 from .failures import SimulationFailure
+from .interrupts import exits_cleanly
 from .particles import BODY, REMOVED, SEDIMENT, WATER
 from .render import BACKGROUND, BODY_FILL_FACTOR, GAUGE_COLOR, draw_order, particle_colors
 from .packing import has_packing, packed_layout
@@ -544,6 +545,7 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
+@exits_cleanly("the sandbox closed (it keeps nothing)")
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)

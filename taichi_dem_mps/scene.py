@@ -20,7 +20,7 @@ from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
-from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal
+from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal, exits_cleanly
 from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, OutputLock, Stopped, partial_folder,
                       prepare_work_folder, publish, result_folder, stopped, write_all_series,
                       write_final_state)
@@ -32,6 +32,7 @@ EXIT_BAD_INPUT = 2  # a bad flag, scene file or output folder: nothing was run
 EXIT_NO_DEVICE = 4  # --renderer ggui without a Vulkan device (the sandbox's no-window status), or an --arch without its device
 
 
+@exits_cleanly("nothing was written")
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
@@ -91,8 +92,13 @@ def run(args):
                     shutil.rmtree(work, ignore_errors=True)
                 raise
             scene_run.simulate()
-            summary = scene_run.write()
-            publish(work, target)
+            # Writing the results takes a moment and leaves them whole: a signal now waits for it.
+            with StopOnSignal() as stop:
+                summary = scene_run.write()
+                publish(work, target)
+            if stop():
+                raise Stopped(f"interrupted by {stop.name()} as the results were written; they are "
+                              f"complete in {target}", 128 + stop.signum, False)
     finally:
         if discs is not None:
             discs.close()

@@ -2,14 +2,18 @@
 command, a backend asked for by --arch auto, and a run recovered after a kill. Each gives one
 clear line, its exit code, no traceback, and leaves on disk what it says it leaves."""
 
+import os
+import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import taichi as ti
 
+from conftest import scene_dict, write_scene
 from taichi_dem_mps import cli, memory
 from taichi_dem_mps import scene as scene_cli
 from taichi_dem_mps.checkpoint import array_shape, stage_fields
@@ -90,3 +94,89 @@ def test_too_big_for_this_machine_is_refused_in_under_5_s_with_nothing_allocated
     assert "Traceback" not in proc.stderr and "[Taichi]" not in proc.stderr + proc.stdout
     assert list(tmp_path.iterdir()) == []
     assert int(rss.read_text().split()[-1]) < 500_000  # kB
+
+
+def interrupt(cmd, tmp_path, ready, signum=signal.SIGINT, timeout=120):
+    """Start ``cmd``, wait until ``ready(stdout_text, pid)`` holds (or the process ends), send
+    ``signum`` and return (exit code, stdout, stderr)."""
+    out_path, err_path = tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+    with open(out_path, "w") as out, open(err_path, "w") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        deadline = time.monotonic() + timeout
+        while proc.poll() is None and not ready(out_path.read_text(), proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert proc.poll() is None, f"it ended before the signal: {err_path.read_text()[-2000:]}"
+        proc.send_signal(signum)
+        proc.wait(timeout=120)
+    return proc.returncode, out_path.read_text(), err_path.read_text()
+
+
+def assert_clean_stop(code, err, signum, *words):
+    assert code == 128 + signum, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    line = [line for line in err.splitlines() if f"interrupted by {signal.Signals(signum).name}" in line]
+    assert line, err
+    for word in words:
+        assert word in line[-1], (word, line[-1])
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_bench_stops_on_a_signal_with_one_line(tmp_path, signum):
+    """bench mps, its first spacing's figures printed and the second running."""
+    code, out, err = interrupt([sys.executable, "-m", "taichi_dem_mps.bench", "mps", "--l0", "0.02", "0.005",
+                                "--duration", "30", "--threads", "1"], tmp_path,
+                               ready=lambda out, _: len(out.splitlines()) >= 3, signum=signum)
+    assert_clean_stop(code, err, signum, "the same command")
+
+
+def test_ensemble_stops_on_ctrl_c_while_its_cluster_starts(tmp_path):
+    """Ctrl-C as soon as the ensemble's Dask cluster has its first worker process (a signal
+    during Python's own start-up and imports, before main, is not covered), before any
+    member has finished. Nothing of a member is left as finished, and no worker outlives it."""
+    out = tmp_path / "ens"
+    workers = []
+
+    def cluster_started(_, pid):
+        workers[:] = children(pid)
+        return bool(workers)
+    code, _, err = interrupt([sys.executable, "-m", "taichi_dem_mps.ensemble", "sediment_fluid", "--piles", "2",
+                              "--l0", "0.02", "--duration", "0.05", "--out", str(out), "--cache",
+                              str(tmp_path / "cache")], tmp_path, ready=cluster_started)
+    assert_clean_stop(code, err, signal.SIGINT, "the same command runs the rest")
+    assert not list(out.glob("members/*/summary.json"))
+    time.sleep(2)  # a worker's nanny may take a moment after its parent
+    assert not [w for w in workers if Path(f"/proc/{w}").exists()], workers
+
+
+def test_compare_stops_on_ctrl_c_while_its_runs_run(tmp_path):
+    """compare's four landslides, stopped once its first run's log has begun."""
+    renders = tmp_path / "renders"
+    code, _, err = interrupt([sys.executable, "-m", "taichi_dem_mps.compare", "--renders", str(renders),
+                              "--duration", "0.2", "--threads", "1", "--workers", "1"], tmp_path,
+                             ready=lambda *_: any(renders.glob("compare/logs/*.log")))
+    assert_clean_stop(code, err, signal.SIGINT, "finished runs are kept", "the same command")
+    assert not list(renders.glob("*/summary.json"))
+
+
+def children(pid):
+    return [int(c) for path in Path(f"/proc/{pid}/task").glob("*/children") for c in path.read_text().split()]
+
+
+def test_a_signal_while_the_results_are_written_waits_for_them(tmp_path, monkeypatch, capsys):
+    """SIGINT as a finished run writes its results: the writing ends, the folder is published
+    whole, and the run says so with exit 130 (in-process: the signal is sent from inside
+    SceneRun.write)."""
+    scene = write_scene(tmp_path / "box.toml", {**scene_dict(l0=0.02, dt=2e-3), "duration": 0.02})
+    write = scene_cli.SceneRun.write
+
+    def write_under_a_signal(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        return write(self)
+    monkeypatch.setattr(scene_cli.SceneRun, "write", write_under_a_signal)
+    out = tmp_path / "run"
+    code = scene_cli.main([str(scene), "--out", str(out), "--no-video", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert f"interrupted by SIGINT as the results were written; they are complete in {out}" in err
+    assert (out / "summary.json").is_file() and (out / "energy.csv").is_file()
+    assert not list(tmp_path.glob(".run.*"))

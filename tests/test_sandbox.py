@@ -5,8 +5,10 @@ subprocess, so a GGUI crash fails a test instead of killing pytest."""
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +28,7 @@ from conftest import scene_dict
 
 REPO = Path(__file__).resolve().parent.parent
 DRIVER = Path(__file__).resolve().parent / "sandbox_driver.py"
+IDLE = Path(__file__).resolve().parent / "sandbox_idle.py"
 
 
 def sandbox(*args, env, cwd, timeout=180):
@@ -169,6 +172,25 @@ def test_without_vulkan_it_says_how_to_get_it(display, tmp_path):
     assert result.returncode == EXIT_NO_WINDOW
     assert "apt-get install mesa-vulkan-drivers" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_closes_the_playing_sandbox_with_one_line(display, tmp_path, signum):
+    """Ctrl-C (or a kill) in the terminal the sandbox was started from: exit 128 + the signal,
+    one line, no traceback, and imgui's file not left behind."""
+    env = {**env_without_display(), "DISPLAY": display, "SANDBOX_OUT": str(tmp_path), "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "taichi_dem_mps.sandbox", "dam_break", "--script", str(IDLE)],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "playing").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, proc.stderr.read()[-3000:]
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum, err
+    assert f"interrupted by {signal.Signals(signum).name}; the sandbox closed" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "imgui.ini").exists()
 
 
 def test_knobs_act_on_a_running_simulation():
