@@ -37,7 +37,9 @@ def parse_args(argv):
     ap.add_argument("--preset", choices=tuple(PRESETS),
                     help="a bundle of the accuracy knobs (config.PRESETS); --dt, --courant, --precision still win")
     ap.add_argument("--precision", choices=("float32", "float64"))
-    ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan", "auto"), default="cpu",
+                    help="the backend: cpu (default), cuda, vulkan (refused where it has no device), or "
+                         "auto: CUDA, else Vulkan, else the CPU (summary.json's arch says which)")
     ap.add_argument("--threads", type=int, help="CPU threads (1 makes a run bit-for-bit repeatable)")
     ap.add_argument("--no-video", action="store_true", help="skip the MP4/GIF")
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")

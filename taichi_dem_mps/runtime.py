@@ -10,6 +10,7 @@ ARCHES = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
 PRECISIONS = {"float32": ti.f32, "float64": ti.f64}
 
 _current = None
+_started_on = None  # the backend Taichi actually runs on: "cpu", "cuda" or "vulkan"
 
 
 def init(arch="cpu", precision="float64", threads=None, debug=False):
@@ -18,9 +19,9 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
     threads=1 makes CPU runs bit-for-bit repeatable: float atomics summed by several threads
     land in a different order every run.
     """
-    global _current
-    if arch not in ARCHES:
-        raise ValueError(f"arch must be one of {sorted(ARCHES)}, got {arch!r}")
+    global _current, _started_on
+    if arch not in ARCHES and arch != "auto":
+        raise ValueError(f"arch must be auto or one of {sorted(ARCHES)}, got {arch!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
     if threads is None and os.environ.get("TDM_THREADS"):
@@ -29,22 +30,42 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
     real = PRECISIONS[precision]
     if _current == key:
         return real
-    kwargs = dict(arch=ARCHES[arch], default_fp=real, default_ip=ti.i32, debug=debug,
+    asked = auto_choices() if arch == "auto" else ARCHES[arch]
+    kwargs = dict(arch=asked, default_fp=real, default_ip=ti.i32, debug=debug,
                   log_level=ti.WARN, offline_cache=True)
-    if threads is not None and arch == "cpu":
+    if threads is not None and arch in ("cpu", "auto"):
         kwargs["cpu_max_num_threads"] = int(threads)
     ti.init(**kwargs)
-    if ti.lang.impl.current_cfg().arch != ARCHES[arch] and arch != "cpu":
+    # Taichi falls back to the CPU by itself, with only a warning: ask it what it started
+    got = ti.lang.impl.current_cfg().arch
+    started = next((name for name, a in ARCHES.items() if a == got and name != "cpu"), "cpu")
+    if arch not in ("cpu", "auto") and started != arch:
         ti.reset()
         raise BackendMissing(f"no {arch.upper()} device: Taichi could not start the {arch} backend on this "
-                             f"machine; use --arch cpu")
-    _current = key
+                             f"machine; use --arch cpu (or --arch auto: the best there is)")
+    _current, _started_on = key, started
     return real
+
+
+def auto_choices():
+    """--arch auto: the backends Taichi is to try in order, falling back to the CPU by itself.
+    CUDA first (Taichi finds whether it has a device); then Vulkan, but only on a GPU: a
+    software Vulkan (lavapipe, on this project's machines) ran the dam break at l0 = 0.01 m 47x
+    slower than the CPU backend (9.0 against 425 steps/s, float32, two threads: bench mps
+    --arch vulkan / cpu --duration 0.1)."""
+    from .vulkan import vulkan_gpu_count
+    return [ti.cuda] + ([ti.vulkan] if vulkan_gpu_count() else [])
+
+
+def started_on():
+    """The backend Taichi runs on now ("cpu", "cuda", "vulkan"; None before init): what
+    --arch auto got, and the record of any run."""
+    return _started_on
 
 
 def reset():
     """Forget fields and kernels (tests that switch precision call this through init)."""
-    global _current
+    global _current, _started_on
     if _current is not None:
         ti.reset()
-    _current = None
+    _current = _started_on = None

@@ -88,6 +88,7 @@ class Simulation:
         self.reserve = reserve
         s = scene.solver
         self.real = runtime.init(arch, s.precision, threads)
+        self.arch = runtime.started_on()  # what --arch auto got
         self.layout = build_layout(scene) if layout is None else layout
         if reserve is not None:
             self.layout = reserve.extend(self.layout)
@@ -109,7 +110,7 @@ class Simulation:
         self.pressure = PressureSolver(self.particles, self.cells, self.mps, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),
-                                       self.pressure_in_one_kernel(arch), s.pressure_source)
+                                       self.pressure_in_one_kernel(self.arch), s.pressure_source)
         self.mps.u_max[None] = 0.0  # the store starts at rest
         self.mps.close_rate[None] = 0.0
         self.walls = WallSegments(lay.wall_segments, self.real)

@@ -46,7 +46,7 @@ def run_summary(sim, args, timing, resumed_from, packing):
         "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
         "preset": scene.preset,
         "settings": sim.settings(),
-        "arch": args.arch,
+        "arch": sim.arch,  # the backend the run got (--arch auto picks; flags.arch is what was asked)
         "flags": run_flags(args),
         "threads": args.threads,
         "stage_profile": sim.profile.as_dict(),

@@ -22,18 +22,42 @@ class _VkInstanceCreateInfo(ctypes.Structure):
                 ("ppEnabledExtensionNames", ctypes.c_void_p)]
 
 
-def vulkan_device_count():
-    """Vulkan physical devices the system's loader finds (0 without a loader or a driver): the
-    same loader GGUI uses, asked directly so that a missing driver is a message, not a crash."""
+VK_PHYSICAL_DEVICE_TYPE_CPU = 4  # the Vulkan spec's VkPhysicalDeviceType: lavapipe, SwiftShader
+# VkPhysicalDeviceProperties is some 820 bytes (its limits vary by header version); room to spare.
+PROPERTIES_BYTES = 4096
+DEVICE_TYPE_OFFSET = 16  # after apiVersion, driverVersion, vendorID, deviceID (uint32 each)
+
+
+def vulkan_device_types():
+    """The VkPhysicalDeviceType of each Vulkan device the system's loader finds (none without
+    a loader or a driver): the same loader GGUI uses, asked directly so that a missing driver
+    is a message, not a crash."""
     try:
         vk = ctypes.CDLL(ctypes.util.find_library("vulkan") or "libvulkan.so.1")
     except OSError:
-        return 0
+        return []
     info = _VkInstanceCreateInfo(sType=1)  # VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO
     instance = ctypes.c_void_p()
     if vk.vkCreateInstance(ctypes.byref(info), None, ctypes.byref(instance)) != 0:
-        return 0
+        return []
     count = ctypes.c_uint32(0)
     vk.vkEnumeratePhysicalDevices(instance, ctypes.byref(count), None)
+    devices = (ctypes.c_void_p * count.value)()
+    vk.vkEnumeratePhysicalDevices(instance, ctypes.byref(count), devices)
+    types = []
+    for device in devices[:count.value]:
+        props = ctypes.create_string_buffer(PROPERTIES_BYTES)
+        vk.vkGetPhysicalDeviceProperties(ctypes.c_void_p(device), props)
+        types.append(int.from_bytes(props.raw[DEVICE_TYPE_OFFSET:DEVICE_TYPE_OFFSET + 4], "little"))
     vk.vkDestroyInstance(instance, None)
-    return int(count.value)
+    return types
+
+
+def vulkan_device_count():
+    return len(vulkan_device_types())
+
+
+def vulkan_gpu_count():
+    """Vulkan devices that are not the CPU emulating one: a software Vulkan runs the simulation
+    slower than Taichi's own CPU backend."""
+    return sum(t != VK_PHYSICAL_DEVICE_TYPE_CPU for t in vulkan_device_types())

@@ -2,6 +2,7 @@
 command, a backend asked for by --arch auto, and a run recovered after a kill. Each gives one
 clear line, its exit code, no traceback, and leaves on disk what it says it leaves."""
 
+import json
 import os
 import signal
 import subprocess
@@ -180,3 +181,31 @@ def test_a_signal_while_the_results_are_written_waits_for_them(tmp_path, monkeyp
     assert f"interrupted by SIGINT as the results were written; they are complete in {out}" in err
     assert (out / "summary.json").is_file() and (out / "energy.csv").is_file()
     assert not list(tmp_path.glob(".run.*"))
+
+
+def test_arch_auto_records_the_backend_it_got(tmp_path):
+    """--arch auto with every GPU hidden (CUDA_VISIBLE_DEVICES empty, the Vulkan loader given
+    no driver, so this holds on any machine): it runs, on the CPU, and summary.json says
+    "cpu" while its flags keep what was asked."""
+    out = tmp_path / "out"
+    nowhere = "/nonexistent/icd.json"
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "VK_ICD_FILENAMES": nowhere, "VK_DRIVER_FILES": nowhere}
+    proc = subprocess.run([*SCENE, "dam_break", "--arch", "auto", "--l0", "0.02", "--duration", "0.01",
+                           "--no-video", "--quiet", "--out", str(out)], capture_output=True, text=True, env=env,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["arch"] == "cpu" and summary["flags"]["arch"] == "auto"
+
+
+def test_arch_auto_passes_over_a_software_vulkan():
+    """lavapipe (a Vulkan device of type CPU, this project's machines' only one) is not a GPU
+    to --arch auto; on a machine with no GPU, auto starts on the CPU."""
+    from taichi_dem_mps import runtime, vulkan
+    types = vulkan.vulkan_device_types()
+    assert vulkan.vulkan_gpu_count() == sum(t != vulkan.VK_PHYSICAL_DEVICE_TYPE_CPU for t in types)
+    runtime.init("auto")
+    got = ti.lang.impl.current_cfg().arch
+    assert runtime.started_on() == {ti.cuda: "cuda", ti.vulkan: "vulkan"}.get(got, "cpu")
+    if vulkan.vulkan_gpu_count() == 0:
+        assert runtime.started_on() != "vulkan"
