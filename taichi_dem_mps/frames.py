@@ -9,6 +9,7 @@ import math
 import os
 
 from .config import ConfigError
+from .outputs import written_whole
 
 
 def frame_size(view, width=960):
@@ -99,4 +100,5 @@ class Snapshots:
         from .render import render_frame
         frame = render_frame(snap, self.view, t=t, size=frame_size(self.view, 1600), l0=self.l0,
                              gauges=self.gauges, discs=self.discs)
-        iio.imwrite(self.folder / snapshot_name(t_asked), frame)
+        with written_whole(self.folder / snapshot_name(t_asked)) as tmp:
+            iio.imwrite(tmp, frame)

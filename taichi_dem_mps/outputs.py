@@ -6,7 +6,9 @@ leaves that folder with its readable partial outputs and its checkpoints (``chec
 from which ``--resume`` continues.
 """
 
+import contextlib
 import csv
+import errno
 import os
 import shutil
 import socket
@@ -126,8 +128,28 @@ def prepare_work_folder(work, args, description):
     return None
 
 
+def whole_name(path):
+    """The temporary name written_whole writes ``path`` under."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.writing{path.suffix}")
+
+
+@contextlib.contextmanager
+def written_whole(path):
+    """Yields a temporary path beside ``path`` (hidden, with its suffix, so writers that go by
+    the suffix choose the same format) that is moved onto ``path`` once the block ends: a
+    writer stopped by a full disk leaves no truncated or empty file under the final name."""
+    tmp = whole_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_series(folder, recorder, rows):
-    with open(folder / f"{recorder.name}.csv", "w", newline="") as fh:
+    with written_whole(folder / f"{recorder.name}.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(recorder.header)
         for row in rows:
@@ -142,7 +164,8 @@ def write_all_series(folder, recorders, series):
 def write_final_state(folder, sim):
     """final_state.npz: every particle's x, v, p, kind and body at the end, and x0 at t = 0."""
     snap = sim.particles.snapshot()
-    np.savez(folder / "final_state.npz", x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
+    with written_whole(folder / "final_state.npz") as tmp:
+        np.savez(tmp, x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
 
 
 def publish(work, target):
@@ -152,6 +175,17 @@ def publish(work, target):
     if target.exists():
         shutil.rmtree(target)
     work.rename(target)
+
+
+def output_error(err):
+    """One phrase for an OSError met while writing: the file and the system's reason."""
+    name = Path(err.filename).name if getattr(err, "filename", None) else None
+    if name and name.startswith(".") and ".writing" in name:  # written_whole's temporary name
+        name = name[1:].replace(".writing", "", 1)
+    what = f" {name}" if name else " an output"
+    reason = (err.strerror or os.strerror(err.errno)) if err.errno else str(err)
+    full = " (the disk is full)" if err.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+    return f"could not write{what}: {reason}{full}"
 
 
 class Stopped(Exception):
@@ -164,8 +198,9 @@ class Stopped(Exception):
 
 
 def stopped(err, sim, work):
-    """The Stopped report for a failure or an interruption: what happened, where the partial
-    run lies and which checkpoint it can go on from."""
+    """The Stopped report for a failure, an interruption or an output that could not be
+    written (a full disk: an OSError): what happened, where the partial run lies and which
+    checkpoint it can go on from."""
     from .checkpoint import Checkpoint, newest
     saved = newest(work / CHECKPOINTS)
     if saved is None:
@@ -175,5 +210,9 @@ def stopped(err, sim, work):
         where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
     if isinstance(err, Interrupted):
         return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+    if isinstance(err, OSError):
+        # the run itself is sound: with room on the disk it goes on from the checkpoint
+        return Stopped(f"{output_error(err)} at step {sim.steps}, t = {sim.t:.4f} s; {where}; make room "
+                       f"(or fix the disk) and resume", EXIT_FAILED, True)
     # The checkpoint is for inspection: resuming from it would fail the same way.
     return Stopped(f"simulation stopped: {err}\n{where}", EXIT_FAILED, False)

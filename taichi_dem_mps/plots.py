@@ -6,6 +6,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .outputs import written_whole  # noqa: E402
 from .references import buchner_p1, dimensionless_front, front_error, martin_moyce_front  # noqa: E402
 
 
@@ -15,7 +16,8 @@ def finish(fig, ax, path, xlabel, ylabel, legend_loc):
     ax.grid(alpha=0.3)
     ax.legend(loc=legend_loc)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with written_whole(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 

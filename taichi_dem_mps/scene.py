@@ -94,8 +94,11 @@ def run(args):
             scene_run.simulate()
             # Writing the results takes a moment and leaves them whole: a signal now waits for it.
             with StopOnSignal() as stop:
-                summary = scene_run.write()
-                publish(work, target)
+                try:
+                    summary = scene_run.write()
+                    publish(work, target)
+                except OSError as err:  # a full disk: the partial folder stays, named
+                    raise stopped(err, scene_run.sim, work) from None
             if stop():
                 raise Stopped(f"interrupted by {stop.name()} as the results were written; they are "
                               f"complete in {target}", 128 + stop.signum, False)
@@ -161,9 +164,12 @@ class SceneRun:
                     frames.resume(self.ckpt.progress, self.work, self.scene.name)
                 simulate(sim, self.recorders, frames, self.schedule, self.series, progress,
                          self.save_checkpoint, stop, self.snapshots)
-        except (SimulationFailure, Interrupted) as err:
+        except (SimulationFailure, Interrupted, OSError) as err:  # OSError: an output, a full disk
             progress.close()
-            write_all_series(self.work, self.recorders, self.series)
+            try:
+                write_all_series(self.work, self.recorders, self.series)
+            except OSError as unwritten:  # the checkpoint still holds the series
+                err = err if isinstance(err, OSError) else unwritten
             raise stopped(err, sim, self.work) from None
         finally:
             if self.vtk is not None:

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from .frames import snapshot_name
+from .outputs import written_whole
 
 # summary.json is read by people as well as by compare and bench: 8 significant digits keep
 # every figure (a float32 run carries about 7) and drop float64's round-off tails
@@ -68,7 +69,8 @@ def snapshot_entries(times, entry):
 
 
 def write_summary(folder, summary):
-    (folder / "summary.json").write_text(json.dumps(rounded(summary), indent=2))
+    with written_whole(folder / "summary.json") as tmp:
+        tmp.write_text(json.dumps(rounded(summary), indent=2))
 
 
 def rounded(value, digits=SIGNIFICANT_DIGITS):
@@ -165,7 +167,7 @@ def report_rebounds(folder, rows):
     from .plots import plot_rebounds
     t, h = np.array(rows).T
     apex_t, apex_h, e = rebounds(t, h)
-    with open(folder / "rebounds.csv", "w", newline="") as fh:
+    with written_whole(folder / "rebounds.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(("bounce", "t", "apex_height", "restitution"))
         for k, (tk, hk) in enumerate(zip(apex_t, apex_h)):

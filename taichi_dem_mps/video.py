@@ -11,6 +11,8 @@ import imageio.v2 as imageio
 import numpy as np
 from PIL import Image
 
+from .outputs import whole_name, written_whole
+
 MP4_CRF = 20  # x264 constant quality: visually clean particle edges at modest size
 GIF_MAX_FPS = 15  # GIFs keep every k-th frame so they stay small; browsers clamp faster ones
 # GIF frames are scaled down to this width: a landslide's 1280 px frame at 480 px was 114 px tall
@@ -34,7 +36,9 @@ class VideoWriter:
 
     ``append`` takes (H, W, 3) uint8 frames of one size. ``close`` (also run on leaving the
     with-block, exception or not) finishes every file so what was appended so far plays back.
-    Files appear with the first frame; a writer closed with no frames writes nothing.
+    Files appear under their names once closed (the MP4 grows under a hidden temporary name:
+    a disk that fills leaves no truncated video named as a finished one); a writer closed with
+    no frames writes nothing.
     """
 
     def __init__(self, out_dir, name, fps=30, formats=("mp4", "gif"), gif_max_width=GIF_MAX_WIDTH):
@@ -96,25 +100,29 @@ class VideoWriter:
         if self._closed:
             return
         self._closed = True
-        if self._mp4 is not None:
-            self._mp4.close()
-        if self._gif_frames:
-            self._write_gif()
-        self._gif_frames = []
+        try:
+            if self._mp4 is not None:
+                with written_whole(self.paths["mp4"]):  # the writer's file is whole_name's
+                    self._mp4.close()
+            if self._gif_frames:
+                self._write_gif()
+        finally:
+            self._gif_frames = []
 
     def _append_mp4(self, frame):
         if self._mp4 is None:
             self._mp4 = imageio.get_writer(
-                self.paths["mp4"], format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
+                whole_name(self.paths["mp4"]), format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
                 pixelformat="yuv420p", quality=None, output_params=["-crf", str(MP4_CRF)],
                 macro_block_size=1, ffmpeg_log_level="error")
         self._mp4.append_data(_pad_to_even(frame))
 
     def _write_gif(self):
         first, *rest = self._gif_frames
-        first.save(self.paths["gif"], save_all=True, append_images=rest, loop=0,
-                   duration=gif_durations_ms(len(self._gif_frames), self.gif_step / self.fps),
-                   disposal=1)
+        with written_whole(self.paths["gif"]) as tmp:
+            first.save(tmp, save_all=True, append_images=rest, loop=0,
+                       duration=gif_durations_ms(len(self._gif_frames), self.gif_step / self.fps),
+                       disposal=1)
 
 
 def gif_durations_ms(n, frame_dt):

@@ -12,6 +12,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
+from .outputs import written_whole
 from .particles import REMOVED
 
 FIELDS = ("p", "n", "kind", "body", "surface", "rho")
@@ -32,9 +33,11 @@ class VTKSeries:
         data["speed"] = np.linalg.norm(snap["v"][keep], axis=1)
         mesh = meshio.Mesh(points, [("vertex", np.arange(len(x)).reshape(-1, 1))], point_data=data)
         fname = f"{self.name}_{len(self.files):06d}.vtu"
-        mesh.write(self.dir / fname)
+        with written_whole(self.dir / fname) as tmp:
+            mesh.write(tmp)
         self.files.append({"name": fname, "time": float(t)})
 
     def close(self):
         index = {"file-series-version": "1.0", "files": self.files}
-        (self.dir / f"{self.name}.vtu.series").write_text(json.dumps(index, indent=1))
+        with written_whole(self.dir / f"{self.name}.vtu.series") as tmp:
+            tmp.write_text(json.dumps(index, indent=1))

@@ -2,6 +2,7 @@
 command, a backend asked for by --arch auto, and a run recovered after a kill. Each gives one
 clear line, its exit code, no traceback, and leaves on disk what it says it leaves."""
 
+import errno
 import json
 import os
 import signal
@@ -209,3 +210,65 @@ def test_arch_auto_passes_over_a_software_vulkan():
     assert runtime.started_on() == {ti.cuda: "cuda", ti.vulkan: "vulkan"}.get(got, "cpu")
     if vulkan.vulkan_gpu_count() == 0:
         assert runtime.started_on() != "vulkan"
+
+
+def full_disk_at(monkeypatch, cls, method, suffix, path_of=lambda self, args: args[0]):
+    """Make ``cls.method`` write a few bytes of a file whose name ends in ``suffix`` (the file
+    ``path_of(self, args)`` names) and then fail as a full disk does (OSError ENOSPC). The disk is not really filled: a small tmpfs
+    would need root (mount), which these tests do not have, so the error is injected at the
+    writer, where a real one arises."""
+    real = getattr(cls, method)
+
+    def failing(self, *args, **kwargs):
+        target = str(path_of(self, args))
+        if target.endswith(suffix):
+            with open(target, "wb") as fh:
+                fh.write(b"GIF8")
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), target)
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(cls, method, failing)
+
+
+def small_run(tmp_path, *extra):
+    scene = write_scene(tmp_path / "box.toml", {**scene_dict(l0=0.02, dt=2e-3), "duration": 0.06})
+    out = tmp_path / "run"
+    return [str(scene), "--out", str(out), "--quiet", "--threads", "1", "--checkpoint-every", "0.02",
+            "--fps", "50", *extra], out
+
+
+def assert_stopped_by_a_full_disk(code, err, out, name):
+    work = out.parent / f".{out.name}.partial"
+    assert code == 3, err
+    lines = err.strip().splitlines()
+    assert lines[0].startswith(f"could not write {name}: No space left on device (the disk is full)"), err
+    assert f"partial outputs in {work}" in lines[0] and "resume" in lines[0]
+    assert lines[1].startswith("resume with:") and len(lines) == 2, err
+    assert "Traceback" not in err
+    assert not out.exists()
+    left = [p for p in work.rglob("*") if p.is_file()]
+    assert (work / "energy.csv").is_file()
+    assert not [p.name for p in left if p.stat().st_size == 0 or ".writing" in p.name], left
+    assert not (work / name).exists()
+
+
+def test_a_full_disk_as_the_gif_is_written_is_one_line_exit_3_and_no_gif(tmp_path, monkeypatch, capsys):
+    """The issue's case: PIL fills the disk writing the GIF (at the run's end). Exit 3, one
+    line naming the file, the reason and the partial folder, then the resume command; the
+    series are written, no GIF (empty, truncated or temporary) is left, nothing is published."""
+    from PIL import Image
+    full_disk_at(monkeypatch, Image.Image, "save", ".gif")
+    argv, out = small_run(tmp_path)
+    code = scene_cli.main(argv)
+    assert_stopped_by_a_full_disk(code, capsys.readouterr().err, out, "box.gif")
+
+
+def test_a_full_disk_as_summary_json_is_written_keeps_the_run_and_resume_finishes_it(tmp_path, monkeypatch, capsys):
+    """summary.json cannot be written: the same one line and exit 3, no summary.json left
+    half-written; once there is room, the command it names finishes the run."""
+    full_disk_at(monkeypatch, Path, "write_text", "summary.writing.json", path_of=lambda self, args: self)
+    argv, out = small_run(tmp_path, "--no-video")
+    code = scene_cli.main(argv)
+    assert_stopped_by_a_full_disk(code, capsys.readouterr().err, out, "summary.json")
+    monkeypatch.undo()
+    assert scene_cli.main([*argv, "--resume"]) == 0
+    assert json.loads((out / "summary.json").read_text())["simulated_time_s"] >= 0.06 - 1e-9
