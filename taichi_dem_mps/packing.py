@@ -122,7 +122,7 @@ def settle(scene, arch="cpu", threads=None, progress=None):
             v = sim.particles.v.to_numpy()[moving]
             speed = float(np.sqrt((v ** 2).sum(axis=1).mean()))
             if progress is not None:
-                progress(sim.t, speed)
+                progress(sim.t, sim.steps, speed)
             if sim.t >= earliest - 1e-9 and speed < p.rest_speed:
                 break
     snap = sim.particles.snapshot()

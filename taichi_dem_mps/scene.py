@@ -211,16 +211,17 @@ def start_from_packing(scene, args):
     if not has_packing(scene):
         return None
 
-    def report(t, speed):
-        if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, RMS speed {speed:7.4f} m/s ")
-            sys.stderr.flush()
+    # up to packing.max_time: the pile usually comes to rest, and the packing ends, sooner
+    progress = Progress(scene.packing.max_time, not args.quiet, label="packing")
+
+    def report(t, steps, speed):
+        progress.update(t, steps, f"RMS speed {speed:.4f} m/s")
 
     cache = args.cache if args.cache is not None else CACHE_DIR
-    result = packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
-    if not args.quiet and sys.stderr.isatty():
-        sys.stderr.write("\n")
-    return result
+    try:
+        return packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
+    finally:
+        progress.close()
 
 
 if __name__ == "__main__":

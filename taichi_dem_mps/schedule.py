@@ -94,46 +94,52 @@ def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint
 
 
 class Progress:
-    """Where the run is: simulated time, steps per second, ETA. On a terminal one self-rewriting
-    line; otherwise (a log file, CI, a batch job) a plain line at every tenth of the run or
-    every LOG_EVERY_S seconds, whichever comes first, so a log shows a long run is alive."""
+    """Where a run (or its packing: ``label``) is: simulated time, steps per second, ETA. On a
+    terminal a tqdm bar; otherwise (a log file, CI, a batch job) a plain line at every tenth of
+    the run or every LOG_EVERY_S seconds, whichever comes first, so a log shows a long run is
+    alive. ``detail`` adds to either (the packing's RMS speed)."""
 
     LOG_EVERY_S = 30.0  # a choice: a few lines a minute at most
 
-    def __init__(self, total, enabled, t_start=0.0, steps_start=0):
+    def __init__(self, total, enabled, t_start=0.0, steps_start=0, label=""):
         self.total = total
         # where the run (or its resumed part) began, so rates count only this process's work
         self.t_start = t_start
         self.steps_start = steps_start
         self.enabled = enabled
-        self.terminal = sys.stderr.isatty()
+        self.label = label
         self.start = time.perf_counter()
         self.last = 0.0
         self.next_tenth = 1
+        self.terminal = sys.stderr.isatty()
+        self.bar = None  # opened at the first update: a packing read from the cache shows none
 
-    def update(self, t, steps):
-        now = time.perf_counter()
+    def update(self, t, steps, detail=""):
         if not self.enabled:
             return
+        now = time.perf_counter()
+        rate = (steps - self.steps_start) / max(now - self.start, 1e-9)
         if self.terminal:
-            if now - self.last >= 0.2:
-                self.last = now
-                sys.stderr.write(f"\r{self.line(t, steps, now)} ")
-                sys.stderr.flush()
+            if self.bar is None:
+                from tqdm import tqdm
+                self.bar = tqdm(total=self.total, initial=self.t_start, desc=self.label or None, file=sys.stderr,
+                                dynamic_ncols=True, bar_format="{l_bar}{bar}| t = {n:.3f} / {total:.3f} s "
+                                                               "[{elapsed}<{remaining}{postfix}]")
+            self.bar.set_postfix_str(f"{rate:.1f} steps/s{detail and ', ' + detail}", refresh=False)
+            self.bar.update(min(t, self.total) - self.bar.n)
             return
         share = (t - self.t_start) / max(self.total - self.t_start, 1e-300)
         if share * 10 >= self.next_tenth or now - max(self.last, self.start) >= self.LOG_EVERY_S:
             self.last = now
             self.next_tenth = int(share * 10) + 1
-            print(self.line(t, steps, now).strip(), file=sys.stderr, flush=True)
+            print(self.line(t, rate, now, detail), file=sys.stderr, flush=True)
 
-    def line(self, t, steps, now):
-        elapsed = max(now - self.start, 1e-9)
+    def line(self, t, rate, now, detail):
         done = t - self.t_start
-        eta = max(elapsed * (self.total - t) / done, 0.0) if done > 0 else float("nan")
-        return (f"  t = {t:7.3f} / {self.total:.3f} s  {(steps - self.steps_start) / elapsed:7.1f} steps/s  "
-                f"ETA {eta:6.1f} s")
+        eta = max((now - self.start) * (self.total - t) / done, 0.0) if done > 0 else float("nan")
+        return (f"{self.label + ': ' if self.label else ''}t = {t:7.3f} / {self.total:.3f} s  "
+                f"{rate:7.1f} steps/s  ETA {eta:6.1f} s{detail and '  ' + detail}")
 
     def close(self):
-        if self.enabled and self.terminal:
-            sys.stderr.write("\n")
+        if self.bar is not None:
+            self.bar.close()

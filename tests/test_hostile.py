@@ -272,3 +272,45 @@ def test_a_full_disk_as_summary_json_is_written_keeps_the_run_and_resume_finishe
     monkeypatch.undo()
     assert scene_cli.main([*argv, "--resume"]) == 0
     assert json.loads((out / "summary.json").read_text())["simulated_time_s"] >= 0.06 - 1e-9
+
+
+def on_a_terminal(cmd):
+    """Run ``cmd`` with its stderr on a pseudo-terminal, as a person's shell has it; returns
+    (exit code, what the terminal showed)."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+    main_fd, term_fd = pty.openpty()
+    fcntl.ioctl(term_fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 160, 0, 0))  # a window's rows, columns
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=term_fd)
+    os.close(term_fd)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(main_fd, 65536)
+        except OSError:  # EIO: the process closed the terminal's last end
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(main_fd)
+    return proc.wait(timeout=300), shown.decode(errors="replace")
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_on_a_terminal_the_run_and_its_packing_show_a_progress_bar(tmp_path, quiet):
+    """A run with a packing to compute, its stderr a terminal: a tqdm bar for the packing and
+    one for the run (each with its rate; the packing's with its RMS speed), no plain log lines;
+    --quiet shows neither."""
+    cmd = [*SCENE, "sediment_fluid", "--l0", "0.02", "--duration", "0.1", "--no-video", "--threads", "1",
+           "--cache", str(tmp_path / "cache"), "--out", str(tmp_path / "run"), *(["--quiet"] if quiet else [])]
+    code, shown = on_a_terminal(cmd)
+    assert code == 0, shown
+    bars = [line for line in shown.replace("\r", "\n").splitlines() if "%|" in line]
+    if quiet:
+        assert bars == [] and "packing" not in shown, shown
+        return
+    assert any(line.startswith("packing:") and "RMS speed" in line and "steps/s" in line for line in bars), shown
+    assert any("100%|" in line and "t = 0.100 / 0.100 s" in line and "steps/s" in line for line in bars), shown
+    assert "ETA" not in shown  # the log's plain lines are for logs
