@@ -27,7 +27,7 @@ class OneLineErrors(argparse.ArgumentParser):
 
 def parse_args(argv):
     ap = OneLineErrors(prog=PROG, description=DESCRIPTION)
-    ap.add_argument("scene", help="a scene name in scenes/ (e.g. dam_break) or a path to a .toml file")
+    ap.add_argument("scene", nargs="?", help="a scene name in scenes/ (e.g. dam_break) or a path to a .toml file")
     ap.add_argument("--out", type=Path, help="output folder (default renders/NAME/)")
     ap.add_argument("--duration", type=float, help="simulated time to run (s)")
     ap.add_argument("--l0", type=float, help="particle spacing (m)")
@@ -60,7 +60,16 @@ def parse_args(argv):
     ap.add_argument("--final-state", action="store_true",
                     help="also write final_state.npz: every particle's x, v, p, kind, body at the end and x0 at t = 0")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
-    return ap.parse_args(argv)
+    ap.add_argument("--recover", type=Path, metavar="DIR",
+                    help="write the CSVs and summary.json (marked partial) of the unfinished run in DIR "
+                         "(.NAME.partial/, or the result folder beside it) from its newest checkpoint; "
+                         "takes nothing else")
+    args = ap.parse_args(argv)
+    if args.recover is None and args.scene is None:
+        ap.error("the following arguments are required: scene")
+    if args.recover is not None and len(argv) != (1 if argv[0].startswith("--recover=") else 2):
+        ap.error("--recover DIR: give nothing else; the run's scene and flags are read from DIR")
+    return args
 
 
 def positive_int(text, allowed="a whole number >= 1"):

@@ -121,7 +121,8 @@ def prepare_work_folder(work, args, description):
         return ckpt
     if saved is not None and not args.force:
         raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
-                          f"pass --resume to continue it or --force to start over")
+                          f"pass --resume to continue it or --force to start over (its results so far: "
+                          f"python -m taichi_dem_mps.scene --recover {work})")
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)

@@ -12,9 +12,13 @@ frames and snapshots), outputs (the folders and CSV series), summary (summary.js
 """
 
 import contextlib
+import json
+import os
+import shlex
 import shutil
 import sys
 import time
+from pathlib import Path
 
 from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
@@ -23,7 +27,7 @@ from .frames import Frames, Snapshots, open_discs, open_vtk
 from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal, exits_cleanly
 from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, OutputLock, Stopped, partial_folder,
                       prepare_work_folder, publish, result_folder, stopped, write_all_series,
-                      write_final_state)
+                      write_final_state, written_whole)
 from .schedule import Progress, Schedule, initial_series, simulate
 from .summary import format_profile, report_series, run_summary, snapshot_entries, write_summary
 from .vulkan import VulkanMissing
@@ -37,7 +41,9 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:
-        target, summary = run(args)
+        if args.recover is not None:
+            return recover(args.recover)
+        target, summary = run(args, argv)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -68,8 +74,9 @@ def main(argv=None):
     return 0
 
 
-def run(args):
-    """Build the run, simulate it to the end, write its results; returns (folder, summary)."""
+def run(args, argv):
+    """Build the run, simulate it to the end, write its results; returns (folder, summary).
+    ``argv``, the command line, is kept in the work folder for --recover."""
     scene = scene_from_args(args)
     forget_earlier_runs()
     discs = open_discs(args.renderer)
@@ -82,6 +89,7 @@ def run(args):
         with OutputLock(target):
             work = partial_folder(target)
             ckpt = prepare_work_folder(work, args, description)
+            save_command(work, argv)
             try:
                 with RaiseOnSignal():
                     scene_run = SceneRun(scene, args, work, description, ckpt, discs)
@@ -106,6 +114,56 @@ def run(args):
         if discs is not None:
             discs.close()
     return target, summary
+
+
+COMMAND = "command.json"  # in the work folder: the command line a run was started with, for --recover
+
+
+def save_command(work, argv):
+    with written_whole(work / COMMAND) as tmp:
+        tmp.write_text(json.dumps({"argv": argv, "cwd": os.getcwd()}))
+
+
+def recover(folder):
+    """--recover DIR: the CSVs and summary.json of an unfinished run (one stopped by SIGKILL, a
+    power cut, a full disk) from its newest checkpoint, written into its work folder and marked
+    partial; the run stays resumable. Returns the exit status."""
+    from .checkpoint import Checkpoint, describe, newest
+    folder = Path(folder).absolute()
+    work = folder if folder.name.startswith(".") and folder.name.endswith(".partial") else partial_folder(folder)
+    target = work.parent / work.name[1:-len(".partial")]
+    saved = newest(work / CHECKPOINTS)
+    if saved is None:
+        raise ConfigError(f"--recover: {work} holds no checkpoint of an unfinished run; nothing to recover "
+                          f"(a run keeps one every output.checkpoint_interval or --checkpoint-every)")
+    try:
+        command = json.loads((work / COMMAND).read_text())
+    except (OSError, ValueError):
+        raise ConfigError(f"--recover: {work / COMMAND} is missing or unreadable: the run's command is not "
+                          f"known; rerun the same command with --resume instead") from None
+    with contextlib.chdir(command["cwd"]):  # the run's relative paths (scene file, --out, --cache)
+        args = parse_args(command["argv"])
+        args.quiet = True
+        scene = scene_from_args(args)
+        forget_earlier_runs()
+        description = describe(scene, run_settings(args))
+        ckpt = Checkpoint(saved)
+        ckpt.check_matches(description)
+        discs = open_discs(args.renderer)
+        try:
+            with OutputLock(target), RaiseOnSignal():
+                scene_run = SceneRun(scene, args, work, description, ckpt, discs)
+                summary = scene_run.write(recovered_from=saved)
+        finally:
+            if discs is not None:
+                discs.close()
+    print(f"{scene.name}: recovered t = {summary['simulated_time_s']:.4f} s of {scene.duration:g} s "
+          f"({summary['steps']} steps) from {saved.name}: CSVs and summary.json (marked partial) in {work}")
+    resume = resume_command(command["argv"])
+    if command["cwd"] != os.getcwd():
+        resume = f"cd {shlex.quote(command['cwd'])} && {resume}"
+    print(f"resume with: {resume}")
+    return 0
 
 
 def forget_earlier_runs():
@@ -189,13 +247,22 @@ class SceneRun:
         from .checkpoint import save
         save(self.work / CHECKPOINTS, self.sim, self.description, series, state)
 
-    def write(self):
+    def write(self, recovered_from=None):
         """The series, the final state if asked for, the reports and summary.json; returns the
-        summary."""
+        summary. ``recovered_from``: the checkpoint an unfinished run's outputs are written from
+        (--recover), which summary.json then names as partial."""
         write_all_series(self.work, self.recorders, self.series)
         if self.args.final_state:
             write_final_state(self.work, self.sim)
-        summary = run_summary(self.sim, self.args, self.timing, self.ckpt.t if self.ckpt else None, self.packing)
+        if recovered_from is None:
+            summary = run_summary(self.sim, self.args, self.timing, self.ckpt.t if self.ckpt else None,
+                                  self.packing)
+            summary["partial"] = False
+        else:  # the wall time of the run's lost part is not known
+            timing = {"wall_time_s": None, "cpu_time_s": None, "build_time_s": self.build_s}
+            summary = run_summary(self.sim, self.args, timing, None, self.packing)
+            summary["partial"] = {"recovered_from": str(recovered_from), "simulated_time_s": self.sim.t,
+                                  "duration_s": self.scene.duration}
         summary.update(report_series(self.sim, self.work, self.series, self.recorders))
         shots = self.schedule.finished("snapshots")
         if shots:

@@ -314,3 +314,77 @@ def test_on_a_terminal_the_run_and_its_packing_show_a_progress_bar(tmp_path, qui
     assert any(line.startswith("packing:") and "RMS speed" in line and "steps/s" in line for line in bars), shown
     assert any("100%|" in line and "t = 0.100 / 0.100 s" in line and "steps/s" in line for line in bars), shown
     assert "ETA" not in shown  # the log's plain lines are for logs
+
+
+def collapse(tmp_path):
+    """A 0.2 m x 0.3 m water column collapsing in the 0.4 m box at l0 = 0.02 m, 0.4 s, with its
+    front recorded (as tests/test_checkpoint.py's)."""
+    data = scene_dict(l0=0.02, dt=2e-3)
+    data.update(name="collapse", duration=0.4)
+    data["fluids"][0]["box"] = [[0.0, 0.0], [0.2, 0.3]]
+    data["output"] = {"interval": 0.005, "front": {"origin": 0.0, "column_width": 0.2}}
+    return write_scene(tmp_path / "collapse.toml", data)
+
+
+def collapse_command(scene, out, *extra):
+    return [*SCENE, str(scene), "--out", str(out), "--threads", "1", "--no-video", "--quiet",
+            "--checkpoint-every", "0.05", *extra]
+
+
+def wait_for_checkpoint(proc, work, at_least=1):
+    deadline = time.monotonic() + 120
+    while len(list(work.glob("checkpoints/*.npz"))) < at_least and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it was killed"
+
+
+def test_recover_after_sigkill_writes_partial_results_and_the_run_still_resumes(tmp_path):
+    """SIGKILL once a checkpoint is on disk (nothing can be said then: the next command
+    says how to get the results out); --recover DIR writes the CSVs and a summary.json marked
+    partial, ending at the checkpoint's time, into the unfinished run's folder; --resume then
+    finishes the run, its CSVs those of an uninterrupted run, byte for byte."""
+    scene = collapse(tmp_path)
+    whole = tmp_path / "whole"
+    assert subprocess.run(collapse_command(scene, whole), capture_output=True, timeout=300).returncode == 0
+    out = tmp_path / "killed"
+    work = tmp_path / ".killed.partial"
+    proc = subprocess.Popen(collapse_command(scene, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_for_checkpoint(proc, work, at_least=2)
+    proc.kill()
+    proc.wait()
+
+    again = subprocess.run(collapse_command(scene, out), capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and f"--recover {work}" in again.stderr, again.stderr
+    assert "taking over" in again.stderr  # the dead run's lock
+
+    rec = subprocess.run([*SCENE, "--recover", str(work)], capture_output=True, text=True, timeout=300)
+    assert rec.returncode == 0, rec.stderr
+    assert "Traceback" not in rec.stderr
+    assert "marked partial" in rec.stdout and "resume with:" in rec.stdout
+    summary = json.loads((work / "summary.json").read_text())
+    newest = sorted(work.glob("checkpoints/*.npz"))[-1]
+    assert summary["partial"]["recovered_from"] == str(newest)
+    t_end = summary["simulated_time_s"]
+    assert 0.05 - 1e-9 <= t_end < 0.4 and summary["partial"]["duration_s"] == 0.4
+    rows = (work / "front.csv").read_text().splitlines()
+    assert float(rows[-1].split(",")[0]) <= t_end + 1e-9
+    whole_rows = (whole / "front.csv").read_text().splitlines()
+    assert rows == whole_rows[:len(rows)]  # the recovered part is the uninterrupted run's
+    assert not out.exists()
+
+    resumed = subprocess.run(collapse_command(scene, out, "--resume"), capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    for name in ("front.csv", "energy.csv"):
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+    assert json.loads((out / "summary.json").read_text())["partial"] is False
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--recover"], "expected one argument"),
+    (["dam_break", "--recover", "x"], "--recover DIR: give nothing else"),
+    (["--recover", "nowhere"], "holds no checkpoint"),
+])
+def test_recover_refuses_what_it_cannot_do_in_one_line(tmp_path, argv, needle):
+    proc = subprocess.run([*SCENE, *argv], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
