@@ -48,6 +48,7 @@ def scene_key(description):
 def stage_fields(sim):
     """(name, field) for every Taichi field the simulation's stages hold, and the step field."""
     yield "sim.dt", sim.dt
+    yield "sim.stopped_step_dt", sim.stopped_step_dt
     for stage in STAGES:
         obj = getattr(sim, stage)
         if obj is None:
@@ -94,6 +95,16 @@ def write_npz_atomically(path, arrays):
 def all_in(folder):
     """Checkpoint files in ``folder``, oldest first (the step count orders them)."""
     return sorted(Path(folder).glob(PATTERN.replace("{steps:09d}", "*")))
+
+
+def saved_time(path):
+    """A checkpoint's simulated time, read from its header alone (np.load reads an array only
+    when asked: a large run's checkpoint is gigabytes)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return json.loads(str(data["meta"]))["counters"]["t"]
+    except (OSError, ValueError, KeyError) as err:
+        raise ConfigError(f"{path}: not a readable checkpoint ({err})") from None
 
 
 def newest(folder):
@@ -152,6 +163,7 @@ class Checkpoint:
             field.from_numpy(saved)
         for c in COUNTERS:
             setattr(sim, c, self.meta["counters"][c])
+        sim.pressure.restored()  # a checkpoint taken inside a pressure solve goes on from it
 
 
 def array_shape(field):

@@ -23,6 +23,12 @@ class Interrupted(Exception):
         super().__init__(f"interrupted by {self.name}")
 
 
+class SolveStopped(Exception):
+    """A stop asked for inside a long pressure solve, between two of its launches: the step
+    is left half done, its state in the fields, for a checkpoint to keep and a resume to
+    finish (pressure.PressureSolver.solve)."""
+
+
 class StopOnSignal:
     """Context manager; calling it says whether a stop has been asked for."""
 

@@ -111,7 +111,7 @@ def prepare_work_folder(work, args, description):
     """Make the folder a fresh run writes into, or find the checkpoint a resumed one continues
     from (returned; None for a fresh run). An unfinished run's folder that holds a checkpoint
     is replaced only with --force; one without a checkpoint holds nothing to resume."""
-    from .checkpoint import Checkpoint, newest
+    from .checkpoint import Checkpoint, newest, saved_time
     saved = newest(work / CHECKPOINTS)
     if args.resume:
         if saved is None:
@@ -120,7 +120,7 @@ def prepare_work_folder(work, args, description):
         ckpt.check_matches(description)
         return ckpt
     if saved is not None and not args.force:
-        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
+        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {saved_time(saved):.4f} s); "
                           f"pass --resume to continue it or --force to start over (its results so far: "
                           f"python -m taichi_dem_mps.scene --recover {work})")
     if work.exists():
@@ -202,15 +202,16 @@ def stopped(err, sim, work):
     """The Stopped report for a failure, an interruption or an output that could not be
     written (a full disk: an OSError): what happened, where the partial run lies and which
     checkpoint it can go on from."""
-    from .checkpoint import Checkpoint, newest
+    from .checkpoint import newest, saved_time
     saved = newest(work / CHECKPOINTS)
     if saved is None:
         where = (f"partial outputs in {work}; no checkpoint was written (set "
                  f"output.checkpoint_interval or --checkpoint-every to keep some)")
     else:
-        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
+        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {saved_time(saved):.4f} s)"
     if isinstance(err, Interrupted):
-        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+        inside = " (inside the next step's pressure solve, kept half done)" if sim.pressure.stopped_inside else ""
+        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s{inside}; {where}", err.exit_code, True)
     if isinstance(err, OSError):
         # the run itself is sound: with room on the disk it goes on from the checkpoint
         return Stopped(f"{output_error(err)} at step {sim.steps}, t = {sim.t:.4f} s; {where}; make room "

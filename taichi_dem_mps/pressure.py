@@ -31,11 +31,18 @@ phase with a Jacobi preconditioner (GPU, large systems), on full rows by particl
 import taichi as ti
 
 from .failures import SimulationFailure
+from .interrupts import SolveStopped
 from .particles import DIM, is_moving, takes_pressure
 
 # SSOR relaxation of the one-kernel solver's preconditioner: iterations are flat between 1.3 and
 # 1.6 on the dam break (21 and 19 against Jacobi's 56); the middle of that range.
 SSOR_OMEGA = 1.5
+# Room in L plus rows a one-kernel launch may cover (PressureSolver.iterations_per_launch): one
+# CG iteration on the dam break's 336,640 particles (l0 = 0.000625 m, 11.1 M of room) took
+# 10 ms on this project's 2-core machine, so a launch lasts some 20 ms and
+# a machine 50x slower still hears a stop within 2 s. At 24,192 particles (l0 = 0.0025 m) that
+# is 25 iterations a launch, about half a solve.
+ENTRIES_PER_LAUNCH = 20_000_000
 
 
 @ti.data_oriented
@@ -88,7 +95,7 @@ class PressureSolver:
         self.lower = ti.field(real, self.capacity)
         self.lower_col = ti.field(ti.i32, self.capacity)
         self.lower_needed = ti.field(ti.i32, ())
-        self.outcome = ti.Vector.field(4, ti.f64, ())
+        self.outcome = ti.Vector.field(5, ti.f64, ())
         self.k_diag = ti.field(real, n)
         self.k_w_over_diag = ti.field(real, n)  # w / diag: the sweeps multiply, not divide
         self.k_b = ti.field(real, n)
@@ -103,6 +110,11 @@ class PressureSolver:
         self.sums = ti.Vector.field(3, real, ())
         self.last_iterations = 0
         self.last_residual = 0.0
+        # the one-kernel driver's CG scalars between launches (iterations, b.b, r.z, r.r, beta,
+        # the target r.r), and whether a solve was stopped between two of them
+        self.cg_state = ti.Vector.field(6, ti.f64, ())
+        self.stopped_inside = False
+        self.should_stop = lambda: False  # the run's stop (Simulation.advance_to sets it)
 
     @ti.func
     def pair_density(self, i, j):
@@ -322,41 +334,59 @@ class PressureSolver:
     # (D/w + U) + (1 - 2/w) D), so an iteration costs about one product with A instead of two.
     # The warm start enters as the correction to the last pressure; the residual tested is the
     # split system's, relative to (D/w + L)^-1 b.
+    # A launch runs at most ``launch_iterations`` iterations and then leaves CG's scalars in
+    # cg_state and its vectors in their fields (``resume`` = 1 goes on from them), so a signal
+    # is heard between launches however large the system (solve), and a checkpoint taken there
+    # holds the solve half done. The scalars keep their types across launches, so the
+    # iterations are those of one launch, bit for bit.
     @ti.kernel
-    def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64):
-        """Leaves (iterations, r.r, b.b, entries L needed) in ``outcome``; negative pressures are
-        clipped to 0 as p is written (SPEC 5.4)."""
+    def solve_in_one_kernel(self, max_iterations: ti.i32, tol: ti.f64, launch_iterations: ti.i32,
+                            resume: ti.i32):
+        """Leaves (iterations, r.r, b.b, entries L needed, 1 if the solve goes on) in
+        ``outcome``; negative pressures are clipped to 0 as p is written (SPEC 5.4)."""
         ti.loop_config(serialize=True)
         for _ in range(1):
             n = self.n_rows[None]
             w = SSOR_OMEGA
             scale = (2.0 - w) / w / w  # N^-1 = (2 - w)/w D/w: the split system's preconditioner
-            # L^T p into k_acc; then r = (D/w + L)^-1 (b - A p) and t = (D/w + L)^-1 b in one
-            # forward pass (row k's raw residual needs only p), with z = d = N^-1 r and the
-            # three dot products
-            for k in range(n):
-                self.scatter_lower(k, self.k_p[k], self.k_acc)
             bb = 0.0
             rz = 0.0
             rr = 0.0
-            for k in range(n):
-                raw = self.k_b[k] - self.k_diag[k] * self.k_p[k] - self.lower_sum(k, self.k_p) - self.k_acc[k]
-                self.k_acc[k] = 0.0
-                r = self.forward_row(k, raw, self.k_r)
-                self.k_r[k] = r
-                t = self.forward_row(k, self.k_b[k], self.k_t)
-                self.k_t[k] = t
-                self.k_xh[k] = 0.0
-                z = scale * self.k_diag[k] * r
-                self.k_z[k] = z
-                self.k_d[k] = z
-                bb += t * t
-                rz += r * z
-                rr += r * r
-            target = tol * tol * ti.max(bb, 1e-300)
+            target = tol * 0.0  # f64, as tol
             it = 0
             beta = 0.0  # d = z + beta d is folded into the next backward sweep's visit of row k
-            while rr > target and it < max_iterations:
+            if resume:
+                state = self.cg_state[None]
+                it = ti.cast(state[0], ti.i32)
+                bb = ti.cast(state[1], self.pt.real)
+                rz = ti.cast(state[2], self.pt.real)
+                rr = ti.cast(state[3], self.pt.real)
+                beta = ti.cast(state[4], self.pt.real)
+                target = state[5]
+            else:
+                # L^T p into k_acc; then r = (D/w + L)^-1 (b - A p) and t = (D/w + L)^-1 b in
+                # one forward pass (row k's raw residual needs only p), with z = d = N^-1 r and
+                # the three dot products
+                for k in range(n):
+                    self.scatter_lower(k, self.k_p[k], self.k_acc)
+                for k in range(n):
+                    raw = self.k_b[k] - self.k_diag[k] * self.k_p[k] - self.lower_sum(k, self.k_p) - self.k_acc[k]
+                    self.k_acc[k] = 0.0
+                    r = self.forward_row(k, raw, self.k_r)
+                    self.k_r[k] = r
+                    t = self.forward_row(k, self.k_b[k], self.k_t)
+                    self.k_t[k] = t
+                    self.k_xh[k] = 0.0
+                    z = scale * self.k_diag[k] * r
+                    self.k_z[k] = z
+                    self.k_d[k] = z
+                    bb += t * t
+                    rz += r * z
+                    rr += r * r
+                target = tol * tol * ti.max(bb, 1e-300)
+            launched = 0
+            broke = 0
+            while rr > target and it < max_iterations and launched < launch_iterations:
                 # t = (D/w + U)^-1 d, then Ad = t + (D/w + L)^-1 (d + (1 - 2/w) D t): the split
                 # system's product, with d's update and Ad's two terms folded into the sweeps
                 for q in range(n):
@@ -370,6 +400,7 @@ class PressureSolver:
                     self.k_Ad[k] = self.forward_row(k, v, self.k_Ad)
                     dad += self.k_d[k] * (self.k_Ad[k] + self.k_t[k])
                 if dad <= 0:
+                    broke = 1
                     break
                 alpha = rz / dad
                 rr = 0.0
@@ -383,13 +414,17 @@ class PressureSolver:
                     self.k_z[k] = z
                     rz_new += r * z
                 it += 1
+                launched += 1
                 beta = rz_new / rz
                 rz = rz_new
-            # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
-            for q in range(n):
-                k = n - 1 - q
-                self.pt.p[self.rows[k]] = ti.max(self.k_p[k] + self.backward_row(k, self.k_xh[k]), 0.0)
-            self.outcome[None] = ti.Vector([it, rr, bb, self.lower_needed[None]])
+            going_on = ti.cast(broke == 0 and rr > target and it < max_iterations, ti.i32)
+            self.cg_state[None] = ti.Vector([it, bb, rz, rr, beta, target], ti.f64)
+            if not going_on:
+                # the correction (D/w + U)^-1 xh, added to the warm start row by row as it is swept
+                for q in range(n):
+                    k = n - 1 - q
+                    self.pt.p[self.rows[k]] = ti.max(self.k_p[k] + self.backward_row(k, self.k_xh[k]), 0.0)
+            self.outcome[None] = ti.Vector([it, rr, bb, self.lower_needed[None], going_on])
 
     # Driver 2: one parallel kernel per CG phase, for GPUs and large particle counts.
     @ti.kernel
@@ -442,17 +477,32 @@ class PressureSolver:
 
     def solve(self, dt_field):
         """Assemble and solve; returns the iteration count. Raises PressureSolveError if CG
-        does not reach the tolerance (relative to |b|) within max_iterations."""
-        self.assemble(dt_field)
+        does not reach the tolerance (relative to |b|) within max_iterations, and SolveStopped
+        if ``should_stop()`` turns true between two of the one-kernel driver's launches (the
+        solve's state stays in the fields: a checkpoint taken then goes on from it, and the next
+        call, on this solver or one it is restored into, continues the solve)."""
         if self.one_kernel:
-            self.solve_in_one_kernel(self.max_iterations, self.tolerance)
-            it, rr, bb, needed = self.outcome[None]  # one read: a vector return costs ~4x more
+            resume = self.stopped_inside
+            if not resume:
+                self.assemble(dt_field)
+            while True:
+                self.solve_in_one_kernel(self.max_iterations, self.tolerance,
+                                         self.iterations_per_launch(), resume)
+                it, rr, bb, needed, going_on = self.outcome[None]  # one read: a vector return costs ~4x more
+                if not going_on:
+                    break
+                resume = 1
+                if self.should_stop():
+                    self.stopped_inside = True
+                    raise SolveStopped(f"inside the pressure solve, after {int(it)} iterations")
+            self.stopped_inside = False
             it = int(it)
             if needed > self.capacity:
                 raise PressureSolveError(
                     f"the pressure matrix needs {int(needed)} entries, more than the {self.capacity} "
                     f"it was given: particles are packed far denser than the lattice")
         else:
+            self.assemble(dt_field)
             it, rr, bb = self.solve_with_kernel_per_phase()
         self.last_iterations = it
         self.last_residual = (rr / max(bb, 1e-300)) ** 0.5
@@ -463,6 +513,16 @@ class PressureSolver:
         if not self.one_kernel:  # the one-kernel driver clips as it writes p
             self.clip_negative_pressure()
         return it
+
+    def iterations_per_launch(self):
+        """CG iterations one launch may take: ENTRIES_PER_LAUNCH over the room L has (its
+        capacity, an upper bound of the entries an iteration sweeps, known without reading a
+        field) and the rows, so a launch stays well under the 2 s a stop may wait, at any size."""
+        return max(1, ENTRIES_PER_LAUNCH // (self.capacity + self.pt.n_particles))
+
+    def restored(self):
+        """After a checkpoint's fields were put back: whether it was taken inside a solve."""
+        self.stopped_inside = bool(self.outcome[None][4])
 
 
 class PressureSolveError(SimulationFailure):

@@ -8,6 +8,8 @@ import math
 import sys
 import time
 
+from .interrupts import SolveStopped
+
 
 def output_times(duration, interval):
     n = int(math.floor(duration / interval + 1e-9))
@@ -88,7 +90,12 @@ def simulate(sim, recorders, frames, schedule, series, progress, save_checkpoint
         if schedule.pass_due("checkpoints") or stop():
             save_checkpoint(series, {"done": schedule.done, **frames.state()})
         stop.raise_if_asked()
-        sim.advance_to(schedule.next_time(), stop)
+        try:
+            sim.advance_to(schedule.next_time(), stop)
+        except SolveStopped:  # a stop inside a long pressure solve: the checkpoint keeps it half done
+            save_checkpoint(series, {"done": schedule.done, **frames.state()})
+            stop.raise_if_asked()
+            raise
         snap = sim.particles.snapshot()
         progress.update(sim.t, sim.steps)
 

@@ -21,6 +21,7 @@ from .geometry import build_layout
 from .mps import MPSConstants, MPSStages
 from .neighbours import CellList
 from .particles import DUMMY, KIND_NAMES, WALL, WATER, SEDIMENT, BODY, Particles
+from .interrupts import SolveStopped
 from .pressure import PressureSolver
 from .segments import WallSegments
 from .wall_guard import WallGuard
@@ -117,6 +118,9 @@ class Simulation:
         self.wall_guard = WallGuard(self.particles, self.walls, s.l0)
         self.bodies, self.dem = self.build_solid_stages()
         self.dt = ti.field(self.real, ())
+        # the step a stop interrupted inside its pressure solve: its dt as the step took it (a
+        # float64, which self.dt in float32 is not), for the resumed step to end with
+        self.stopped_step_dt = ti.field(ti.f64, ())
         self.t = 0.0
         self.steps = 0
         self.reduced_steps = 0
@@ -222,15 +226,25 @@ class Simulation:
 
     # ------------------------------------------------------------------ stepping
     def step(self):
-        dt = self.stable_dt(self.mps.u_max[None], self.mps.close_rate[None])
-        self.dt[None] = dt
+        """One step. A stop asked for inside its pressure solve raises SolveStopped with the
+        step half done (a checkpoint then holds it so); the next call, on this simulation or one
+        the checkpoint is restored into, finishes that step."""
         run = self.profile.run
-        run("predict", self.mps.predict, self.dt)
-        run("neighbour_search", self.cells.build)
-        if self.scene.solver.collision_distance > 0:
-            run("collision", self.mps.collide, self.dt)
-        run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
-        self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
+        if self.pressure.stopped_inside:
+            dt = self.stopped_step_dt[None]
+        else:
+            dt = self.stable_dt(self.mps.u_max[None], self.mps.close_rate[None])
+            self.dt[None] = dt
+            run("predict", self.mps.predict, self.dt)
+            run("neighbour_search", self.cells.build)
+            if self.scene.solver.collision_distance > 0:
+                run("collision", self.mps.collide, self.dt)
+            run("number_density", self.mps.compute_number_density, self.scene.solver.surface_beta)
+        try:
+            self.pressure_iterations += run("pressure_solve", self.pressure.solve, self.dt)
+        except SolveStopped:
+            self.stopped_step_dt[None] = dt
+            raise
         if self.scene.solver.pressure_gradient == "constraint":
             run("dummy_pressure", self.mps.extrapolate_dummy_pressure, self.reference_density(self.layout))
         run("pressure_correction", self.mps.correct_by_pressure_gradient, self.dt)
@@ -280,12 +294,17 @@ class Simulation:
         raise BlowUp(f"step {self.steps}, t = {self.t:.4f} s: {what}; worst: {who}. Likely cause: {cause}")
 
     def advance_to(self, t_target, stop=lambda: False):
-        """Step until t_target is reached or passed, or stop() is true (checked between steps,
-        so an interrupted run ends on a whole step). Steps are never shortened to land on it:
+        """Step until t_target is reached or passed, or stop() is true: checked between steps,
+        so an interrupted run ends on a whole step, and between the launches of a long pressure
+        solve (SolveStopped: the step is left half done). Steps are never shortened to land on it:
         the density-error source scales with 1/dt^2, so a sudden shorter step kicks the
         pressure (measured: a halved step doubled the still-water bottom pressure)."""
-        while self.t < t_target - 1e-9 * self.scene.solver.dt and not stop():
-            self.step()
+        self.pressure.should_stop = stop  # heard between the pressure solve's launches too
+        try:
+            while self.t < t_target - 1e-9 * self.scene.solver.dt and not stop():
+                self.step()
+        finally:
+            self.pressure.should_stop = lambda: False
 
     # ------------------------------------------------------------------ reporting
     def counts(self):

@@ -19,7 +19,7 @@ from conftest import scene_dict, write_scene
 from taichi_dem_mps import cli, memory
 from taichi_dem_mps import scene as scene_cli
 from taichi_dem_mps.checkpoint import array_shape, stage_fields
-from taichi_dem_mps.config import ConfigError, load_scene, tank_bounds
+from taichi_dem_mps.config import SCENES_DIR, load_scene, read_scene_data, tank_bounds
 from taichi_dem_mps.solver import Simulation
 
 SCENE = [sys.executable, "-m", "taichi_dem_mps.scene"]
@@ -388,3 +388,97 @@ def test_recover_refuses_what_it_cannot_do_in_one_line(tmp_path, argv, needle):
     proc = subprocess.run([*SCENE, *argv], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def dam_break_at(l0=0.0025, **solver):
+    return load_scene("dam_break").with_solver(l0=l0, **solver)
+
+
+def state_of(sim):
+    snap = sim.particles.snapshot()
+    return {"x": snap["x"], "v": snap["v"], "p": snap["p"], "t": sim.t, "steps": sim.steps,
+            "iterations": sim.pressure_iterations}
+
+
+def assert_same_state(a, b):
+    for key in ("x", "v", "p"):
+        assert np.array_equal(a[key], b[key]), key
+    assert (a["t"], a["steps"], a["iterations"]) == (b["t"], b["steps"], b["iterations"])
+
+
+def test_a_pressure_solve_split_into_one_iteration_launches_is_the_whole_solve_bit_for_bit(monkeypatch):
+    """The dam break at l0 = 0.0025 m (24,192 particles), 5 steps: each solve in one launch
+    (25 iterations a launch here, more than a solve takes) and each in launches of a single
+    iteration give the same particles to the last bit."""
+    from taichi_dem_mps import pressure, runtime
+    whole = Simulation(dam_break_at())
+    assert whole.pressure.iterations_per_launch() > 20
+    whole.advance_to(0.005)
+    expected = state_of(whole)
+    runtime.reset()
+    monkeypatch.setattr(pressure, "ENTRIES_PER_LAUNCH", 1)
+    split = Simulation(dam_break_at())
+    assert split.pressure.iterations_per_launch() == 1
+    split.advance_to(0.005)
+    assert_same_state(state_of(split), expected)
+
+
+def test_a_stop_inside_a_pressure_solve_is_checkpointed_half_done_and_resumed_bit_for_bit(monkeypatch, tmp_path):
+    """One iteration a launch; a stop asked for after the 3rd launch of the third step's solve
+    raises SolveStopped with that step half done. Its checkpoint, restored into a new
+    simulation, finishes the step and the run: the same particles as a run never stopped."""
+    from taichi_dem_mps import pressure, runtime
+    from taichi_dem_mps.checkpoint import Checkpoint, describe, save
+    from taichi_dem_mps.interrupts import SolveStopped
+    whole = Simulation(dam_break_at())
+    whole.advance_to(0.005)
+    expected = state_of(whole)
+    runtime.reset()
+    monkeypatch.setattr(pressure, "ENTRIES_PER_LAUNCH", 1)
+    scene = dam_break_at()
+    sim = Simulation(scene)
+    sim.advance_to(0.002)
+    launches = []
+    real = sim.pressure.solve_in_one_kernel
+
+    def counted(*args):
+        launches.append(args)
+        return real(*args)
+    sim.pressure.solve_in_one_kernel = counted
+    with pytest.raises(SolveStopped):
+        sim.advance_to(0.005, stop=lambda: len(launches) >= 3)
+    assert sim.steps == 2 and sim.pressure.stopped_inside
+    description = describe(scene, {})
+    path = save(tmp_path, sim, description, {}, {})
+    runtime.reset()
+    resumed = Simulation(scene)
+    Checkpoint(path).restore(resumed)
+    assert resumed.pressure.stopped_inside
+    resumed.advance_to(0.005)
+    assert_same_state(state_of(resumed), expected)
+
+
+def test_sigint_stops_the_dam_break_at_l0_0_0025_within_2_s(tmp_path):
+    """The dam break at l0 = 0.0025 m (24,192 particles, a step of some 0.1-0.3 s here, most of
+    it the pressure solve, split into launches of 25 iterations). SIGINT a tenth of the way
+    in: within 2 s of the signal the run has stopped stepping and is writing its checkpoint
+    (the file appears; writing it, fsync and all, and Taichi's exit come after), and it exits
+    130 with no traceback. A checkpoint every 0.05 s has loaded the kernels that copy the
+    fields out before the signal, as in any run that keeps checkpoints."""
+    out = tmp_path / "run"
+    checkpoints = tmp_path / ".run.partial" / "checkpoints"
+    proc = subprocess.Popen([*SCENE, "dam_break", "--l0", "0.0025", "--out", str(out), "--threads", "1",
+                             "--no-video", "--checkpoint-every", "0.05"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()  # the first progress line: a tenth of the run is done
+    assert line.startswith("t = "), line
+    before = {p.name for p in checkpoints.iterdir()}
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    while not {p.name.removesuffix(".tmp") for p in checkpoints.iterdir()} - before and time.monotonic() - sent < 30:
+        time.sleep(0.005)
+    heard = time.monotonic() - sent
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted by SIGINT at step" in err and "Traceback" not in err, err
+    assert heard < 2.0, heard
