@@ -482,3 +482,49 @@ def test_sigint_stops_the_dam_break_at_l0_0_0025_within_2_s(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted by SIGINT at step" in err and "Traceback" not in err, err
     assert heard < 2.0, heard
+
+
+@pytest.mark.slow
+def test_soak_runs_killed_at_random_moments_end_as_the_uninterrupted_run(tmp_path):
+    """20 runs of the collapsing column (0.4 s, a checkpoint every 0.05 s), each killed once at
+    a random moment of its life (SIGTERM or SIGKILL, seed 22), from its start-up to its end;
+    then, by what it left: a SIGKILLed run with a checkpoint is recovered (--recover) and
+    resumed, a SIGTERMed one resumed, one with no checkpoint yet run afresh (--force). Every
+    run ends, and its CSVs are the uninterrupted run's to the byte."""
+    import random
+    rng = random.Random(22)
+    scene = collapse(tmp_path)
+    whole = tmp_path / "whole"
+    t0 = time.monotonic()
+    assert subprocess.run(collapse_command(scene, whole), capture_output=True, timeout=300).returncode == 0
+    life = time.monotonic() - t0
+    expected = {name: (whole / name).read_bytes() for name in ("front.csv", "energy.csv")}
+    ways = []
+    for k in range(20):
+        out = tmp_path / f"run{k}"
+        work = tmp_path / f".run{k}.partial"
+        signum = rng.choice([signal.SIGTERM, signal.SIGKILL])
+        proc = subprocess.Popen(collapse_command(scene, out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(rng.uniform(0.0, life))
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=120)
+        assert b"Traceback" not in err, err.decode()
+        if out.exists():
+            way = "finished before the signal"
+        elif list(work.glob("checkpoints/*.npz")):
+            if signum == signal.SIGKILL:
+                rec = subprocess.run([*SCENE, "--recover", str(work)], capture_output=True, text=True, timeout=300)
+                assert rec.returncode == 0, rec.stderr
+            again = subprocess.run(collapse_command(scene, out, "--resume"), capture_output=True, text=True,
+                                   timeout=300)
+            assert again.returncode == 0, again.stderr
+            way = f"{signal.Signals(signum).name}, resumed"
+        else:
+            again = subprocess.run(collapse_command(scene, out, "--force"), capture_output=True, text=True,
+                                   timeout=300)
+            assert again.returncode == 0, again.stderr
+            way = f"{signal.Signals(signum).name} before a checkpoint, run again"
+        ways.append(way)
+        for name, content in expected.items():
+            assert (out / name).read_bytes() == content, (k, way, name)
+    assert sum("resumed" in w for w in ways) >= 5, ways  # the seed kills most runs mid-way
