@@ -80,12 +80,14 @@ def test_too_big_for_this_machine_is_refused_in_under_5_s_with_nothing_allocated
     """As a user types it, on this machine's own memory: dam_break at 1.5e-4 m (32.5 GB by the
     estimate; the project's machines have 24 GB) and at 2e-5 m (3 TB). Exit 2 within 5 s, one
     line, no traceback, no output folder and no lock left; the process stayed small (it never
-    built the lattice: peak RSS under 0.5 GB, /usr/bin/time's figure)."""
+    built the lattice: peak RSS under 0.5 GB)."""
     assert machine_refuses("dam_break", float(l0)), "this machine holds the run: the test needs one that does not"
     out = tmp_path / "run"
     t0 = time.perf_counter()
-    rss = tmp_path.parent / f"{tmp_path.name}.rss"
-    proc = subprocess.run(["/usr/bin/time", "-f", "%M", "-o", str(rss), *SCENE, "dam_break", "--l0", l0,
+    # a wrapper whose only child is the run: its children's peak RSS is the run's (kB)
+    wrapper = ("import resource, subprocess, sys; code = subprocess.run(sys.argv[1:]).returncode; "
+               "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(code)")
+    proc = subprocess.run([sys.executable, "-c", wrapper, *SCENE, "dam_break", "--l0", l0,
                            "--duration", "0.01", "--no-video", "--out", str(out)],
                           capture_output=True, text=True, timeout=60)
     elapsed = time.perf_counter() - t0
@@ -95,7 +97,7 @@ def test_too_big_for_this_machine_is_refused_in_under_5_s_with_nothing_allocated
     assert len(lines) == 1 and "GB of memory" in lines[0] and "GB available" in lines[0] and "--l0" in lines[0]
     assert "Traceback" not in proc.stderr and "[Taichi]" not in proc.stderr + proc.stdout
     assert list(tmp_path.iterdir()) == []
-    assert int(rss.read_text().split()[-1]) < 500_000  # kB
+    assert int(proc.stdout.split()[-1]) < 500_000  # kB
 
 
 def interrupt(cmd, tmp_path, ready, signum=signal.SIGINT, timeout=120):
