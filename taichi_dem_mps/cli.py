@@ -27,7 +27,7 @@ class OneLineErrors(argparse.ArgumentParser):
 
 def parse_args(argv):
     ap = OneLineErrors(prog=PROG, description=DESCRIPTION)
-    ap.add_argument("scene", help="a scene name in scenes/ (e.g. dam_break) or a path to a .toml file")
+    ap.add_argument("scene", nargs="?", help="a scene name in scenes/ (e.g. dam_break) or a path to a .toml file")
     ap.add_argument("--out", type=Path, help="output folder (default renders/NAME/)")
     ap.add_argument("--duration", type=float, help="simulated time to run (s)")
     ap.add_argument("--l0", type=float, help="particle spacing (m)")
@@ -37,7 +37,9 @@ def parse_args(argv):
     ap.add_argument("--preset", choices=tuple(PRESETS),
                     help="a bundle of the accuracy knobs (config.PRESETS); --dt, --courant, --precision still win")
     ap.add_argument("--precision", choices=("float32", "float64"))
-    ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan", "auto"), default="cpu",
+                    help="the backend: cpu (default), cuda, vulkan (refused where it has no device), or "
+                         "auto: CUDA, else Vulkan, else the CPU (summary.json's arch says which)")
     ap.add_argument("--threads", type=int, help="CPU threads (1 makes a run bit-for-bit repeatable)")
     ap.add_argument("--no-video", action="store_true", help="skip the MP4/GIF")
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
@@ -58,7 +60,16 @@ def parse_args(argv):
     ap.add_argument("--final-state", action="store_true",
                     help="also write final_state.npz: every particle's x, v, p, kind, body at the end and x0 at t = 0")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
-    return ap.parse_args(argv)
+    ap.add_argument("--recover", type=Path, metavar="DIR",
+                    help="write the CSVs and summary.json (marked partial) of the unfinished run in DIR "
+                         "(.NAME.partial/, or the result folder beside it) from its newest checkpoint; "
+                         "takes nothing else")
+    args = ap.parse_args(argv)
+    if args.recover is None and args.scene is None:
+        ap.error("the following arguments are required: scene")
+    if args.recover is not None and len(argv) != (1 if argv[0].startswith("--recover=") else 2):
+        ap.error("--recover DIR: give nothing else; the run's scene and flags are read from DIR")
+    return args
 
 
 def positive_int(text, allowed="a whole number >= 1"):
@@ -107,7 +118,9 @@ def apply_overrides(scene, args):
     if (args.vtk or not args.no_video) and scene.duration * args.fps > MAX_RECORDS:
         raise ConfigError(f"--fps: {args.fps:g} frames/s over {scene.duration:g} s makes more than "
                           f"{MAX_RECORDS:,} frames")
-    check_run_size(scene)
+    warning = check_run_size(scene)
+    if warning:
+        print(warning, file=sys.stderr)
     if args.threads is not None and args.threads < 1:
         raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
     return scene

@@ -6,7 +6,9 @@ leaves that folder with its readable partial outputs and its checkpoints (``chec
 from which ``--resume`` continues.
 """
 
+import contextlib
 import csv
+import errno
 import os
 import shutil
 import socket
@@ -109,7 +111,7 @@ def prepare_work_folder(work, args, description):
     """Make the folder a fresh run writes into, or find the checkpoint a resumed one continues
     from (returned; None for a fresh run). An unfinished run's folder that holds a checkpoint
     is replaced only with --force; one without a checkpoint holds nothing to resume."""
-    from .checkpoint import Checkpoint, newest
+    from .checkpoint import Checkpoint, newest, saved_time
     saved = newest(work / CHECKPOINTS)
     if args.resume:
         if saved is None:
@@ -118,16 +120,37 @@ def prepare_work_folder(work, args, description):
         ckpt.check_matches(description)
         return ckpt
     if saved is not None and not args.force:
-        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {Checkpoint(saved).t:.4f} s); "
-                          f"pass --resume to continue it or --force to start over")
+        raise ConfigError(f"{work} holds an unfinished run (checkpoint at t = {saved_time(saved):.4f} s); "
+                          f"pass --resume to continue it or --force to start over (its results so far: "
+                          f"python -m taichi_dem_mps.scene --recover {work})")
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)
     return None
 
 
+def whole_name(path):
+    """The temporary name written_whole writes ``path`` under."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.writing{path.suffix}")
+
+
+@contextlib.contextmanager
+def written_whole(path):
+    """Yields a temporary path beside ``path`` (hidden, with its suffix, so writers that go by
+    the suffix choose the same format) that is moved onto ``path`` once the block ends: a
+    writer stopped by a full disk leaves no truncated or empty file under the final name."""
+    tmp = whole_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_series(folder, recorder, rows):
-    with open(folder / f"{recorder.name}.csv", "w", newline="") as fh:
+    with written_whole(folder / f"{recorder.name}.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(recorder.header)
         for row in rows:
@@ -142,7 +165,8 @@ def write_all_series(folder, recorders, series):
 def write_final_state(folder, sim):
     """final_state.npz: every particle's x, v, p, kind and body at the end, and x0 at t = 0."""
     snap = sim.particles.snapshot()
-    np.savez(folder / "final_state.npz", x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
+    with written_whole(folder / "final_state.npz") as tmp:
+        np.savez(tmp, x0=sim.layout.x, **{k: snap[k] for k in ("x", "v", "p", "kind", "body")})
 
 
 def publish(work, target):
@@ -152,6 +176,17 @@ def publish(work, target):
     if target.exists():
         shutil.rmtree(target)
     work.rename(target)
+
+
+def output_error(err):
+    """One phrase for an OSError met while writing: the file and the system's reason."""
+    name = Path(err.filename).name if getattr(err, "filename", None) else None
+    if name and name.startswith(".") and ".writing" in name:  # written_whole's temporary name
+        name = name[1:].replace(".writing", "", 1)
+    what = f" {name}" if name else " an output"
+    reason = (err.strerror or os.strerror(err.errno)) if err.errno else str(err)
+    full = " (the disk is full)" if err.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+    return f"could not write{what}: {reason}{full}"
 
 
 class Stopped(Exception):
@@ -164,16 +199,22 @@ class Stopped(Exception):
 
 
 def stopped(err, sim, work):
-    """The Stopped report for a failure or an interruption: what happened, where the partial
-    run lies and which checkpoint it can go on from."""
-    from .checkpoint import Checkpoint, newest
+    """The Stopped report for a failure, an interruption or an output that could not be
+    written (a full disk: an OSError): what happened, where the partial run lies and which
+    checkpoint it can go on from."""
+    from .checkpoint import newest, saved_time
     saved = newest(work / CHECKPOINTS)
     if saved is None:
         where = (f"partial outputs in {work}; no checkpoint was written (set "
                  f"output.checkpoint_interval or --checkpoint-every to keep some)")
     else:
-        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {Checkpoint(saved).t:.4f} s)"
+        where = f"partial outputs in {work}; last good checkpoint {saved} (t = {saved_time(saved):.4f} s)"
     if isinstance(err, Interrupted):
-        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s; {where}", err.exit_code, True)
+        inside = " (inside the next step's pressure solve, kept half done)" if sim.pressure.stopped_inside else ""
+        return Stopped(f"{err} at step {sim.steps}, t = {sim.t:.4f} s{inside}; {where}", err.exit_code, True)
+    if isinstance(err, OSError):
+        # the run itself is sound: with room on the disk it goes on from the checkpoint
+        return Stopped(f"{output_error(err)} at step {sim.steps}, t = {sim.t:.4f} s; {where}; make room "
+                       f"(or fix the disk) and resume", EXIT_FAILED, True)
     # The checkpoint is for inspection: resuming from it would fail the same way.
     return Stopped(f"simulation stopped: {err}\n{where}", EXIT_FAILED, False)

@@ -12,18 +12,22 @@ frames and snapshots), outputs (the folders and CSV series), summary (summary.js
 """
 
 import contextlib
+import json
+import os
+import shlex
 import shutil
 import sys
 import time
+from pathlib import Path
 
 from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
 from .frames import Frames, Snapshots, open_discs, open_vtk
-from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal
+from .interrupts import Interrupted, RaiseOnSignal, StopOnSignal, exits_cleanly
 from .outputs import (CACHE_DIR, CHECKPOINTS, EXIT_FAILED, OutputLock, Stopped, partial_folder,
                       prepare_work_folder, publish, result_folder, stopped, write_all_series,
-                      write_final_state)
+                      write_final_state, written_whole)
 from .schedule import Progress, Schedule, initial_series, simulate
 from .summary import format_profile, report_series, run_summary, snapshot_entries, write_summary
 from .vulkan import VulkanMissing
@@ -32,11 +36,14 @@ EXIT_BAD_INPUT = 2  # a bad flag, scene file or output folder: nothing was run
 EXIT_NO_DEVICE = 4  # --renderer ggui without a Vulkan device (the sandbox's no-window status), or an --arch without its device
 
 
+@exits_cleanly("nothing was written")
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:
-        target, summary = run(args)
+        if args.recover is not None:
+            return recover(args.recover)
+        target, summary = run(args, argv)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -67,8 +74,9 @@ def main(argv=None):
     return 0
 
 
-def run(args):
-    """Build the run, simulate it to the end, write its results; returns (folder, summary)."""
+def run(args, argv):
+    """Build the run, simulate it to the end, write its results; returns (folder, summary).
+    ``argv``, the command line, is kept in the work folder for --recover."""
     scene = scene_from_args(args)
     forget_earlier_runs()
     discs = open_discs(args.renderer)
@@ -81,6 +89,7 @@ def run(args):
         with OutputLock(target):
             work = partial_folder(target)
             ckpt = prepare_work_folder(work, args, description)
+            save_command(work, argv)
             try:
                 with RaiseOnSignal():
                     scene_run = SceneRun(scene, args, work, description, ckpt, discs)
@@ -91,12 +100,70 @@ def run(args):
                     shutil.rmtree(work, ignore_errors=True)
                 raise
             scene_run.simulate()
-            summary = scene_run.write()
-            publish(work, target)
+            # Writing the results takes a moment and leaves them whole: a signal now waits for it.
+            with StopOnSignal() as stop:
+                try:
+                    summary = scene_run.write()
+                    publish(work, target)
+                except OSError as err:  # a full disk: the partial folder stays, named
+                    raise stopped(err, scene_run.sim, work) from None
+            if stop():
+                raise Stopped(f"interrupted by {stop.name()} as the results were written; they are "
+                              f"complete in {target}", 128 + stop.signum, False)
     finally:
         if discs is not None:
             discs.close()
     return target, summary
+
+
+COMMAND = "command.json"  # in the work folder: the command line a run was started with, for --recover
+
+
+def save_command(work, argv):
+    with written_whole(work / COMMAND) as tmp:
+        tmp.write_text(json.dumps({"argv": argv, "cwd": os.getcwd()}))
+
+
+def recover(folder):
+    """--recover DIR: the CSVs and summary.json of an unfinished run (one stopped by SIGKILL, a
+    power cut, a full disk) from its newest checkpoint, written into its work folder and marked
+    partial; the run stays resumable. Returns the exit status."""
+    from .checkpoint import Checkpoint, describe, newest
+    folder = Path(folder).absolute()
+    work = folder if folder.name.startswith(".") and folder.name.endswith(".partial") else partial_folder(folder)
+    target = work.parent / work.name[1:-len(".partial")]
+    saved = newest(work / CHECKPOINTS)
+    if saved is None:
+        raise ConfigError(f"--recover: {work} holds no checkpoint of an unfinished run; nothing to recover "
+                          f"(a run keeps one every output.checkpoint_interval or --checkpoint-every)")
+    try:
+        command = json.loads((work / COMMAND).read_text())
+    except (OSError, ValueError):
+        raise ConfigError(f"--recover: {work / COMMAND} is missing or unreadable: the run's command is not "
+                          f"known; rerun the same command with --resume instead") from None
+    with contextlib.chdir(command["cwd"]):  # the run's relative paths (scene file, --out, --cache)
+        args = parse_args(command["argv"])
+        args.quiet = True
+        scene = scene_from_args(args)
+        forget_earlier_runs()
+        description = describe(scene, run_settings(args))
+        ckpt = Checkpoint(saved)
+        ckpt.check_matches(description)
+        discs = open_discs(args.renderer)
+        try:
+            with OutputLock(target), RaiseOnSignal():
+                scene_run = SceneRun(scene, args, work, description, ckpt, discs)
+                summary = scene_run.write(recovered_from=saved)
+        finally:
+            if discs is not None:
+                discs.close()
+    print(f"{scene.name}: recovered t = {summary['simulated_time_s']:.4f} s of {scene.duration:g} s "
+          f"({summary['steps']} steps) from {saved.name}: CSVs and summary.json (marked partial) in {work}")
+    resume = resume_command(command["argv"])
+    if command["cwd"] != os.getcwd():
+        resume = f"cd {shlex.quote(command['cwd'])} && {resume}"
+    print(f"resume with: {resume}")
+    return 0
 
 
 def forget_earlier_runs():
@@ -155,9 +222,12 @@ class SceneRun:
                     frames.resume(self.ckpt.progress, self.work, self.scene.name)
                 simulate(sim, self.recorders, frames, self.schedule, self.series, progress,
                          self.save_checkpoint, stop, self.snapshots)
-        except (SimulationFailure, Interrupted) as err:
+        except (SimulationFailure, Interrupted, OSError) as err:  # OSError: an output, a full disk
             progress.close()
-            write_all_series(self.work, self.recorders, self.series)
+            try:
+                write_all_series(self.work, self.recorders, self.series)
+            except OSError as unwritten:  # the checkpoint still holds the series
+                err = err if isinstance(err, OSError) else unwritten
             raise stopped(err, sim, self.work) from None
         finally:
             if self.vtk is not None:
@@ -177,13 +247,22 @@ class SceneRun:
         from .checkpoint import save
         save(self.work / CHECKPOINTS, self.sim, self.description, series, state)
 
-    def write(self):
+    def write(self, recovered_from=None):
         """The series, the final state if asked for, the reports and summary.json; returns the
-        summary."""
+        summary. ``recovered_from``: the checkpoint an unfinished run's outputs are written from
+        (--recover), which summary.json then names as partial."""
         write_all_series(self.work, self.recorders, self.series)
         if self.args.final_state:
             write_final_state(self.work, self.sim)
-        summary = run_summary(self.sim, self.args, self.timing, self.ckpt.t if self.ckpt else None, self.packing)
+        if recovered_from is None:
+            summary = run_summary(self.sim, self.args, self.timing, self.ckpt.t if self.ckpt else None,
+                                  self.packing)
+            summary["partial"] = False
+        else:  # the wall time of the run's lost part is not known
+            timing = {"wall_time_s": None, "cpu_time_s": None, "build_time_s": self.build_s}
+            summary = run_summary(self.sim, self.args, timing, None, self.packing)
+            summary["partial"] = {"recovered_from": str(recovered_from), "simulated_time_s": self.sim.t,
+                                  "duration_s": self.scene.duration}
         summary.update(report_series(self.sim, self.work, self.series, self.recorders))
         shots = self.schedule.finished("snapshots")
         if shots:
@@ -199,16 +278,17 @@ def start_from_packing(scene, args):
     if not has_packing(scene):
         return None
 
-    def report(t, speed):
-        if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r  packing: t = {t:6.3f} s, RMS speed {speed:7.4f} m/s ")
-            sys.stderr.flush()
+    # up to packing.max_time: the pile usually comes to rest, and the packing ends, sooner
+    progress = Progress(scene.packing.max_time, not args.quiet, label="packing")
+
+    def report(t, steps, speed):
+        progress.update(t, steps, f"RMS speed {speed:.4f} m/s")
 
     cache = args.cache if args.cache is not None else CACHE_DIR
-    result = packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
-    if not args.quiet and sys.stderr.isatty():
-        sys.stderr.write("\n")
-    return result
+    try:
+        return packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
+    finally:
+        progress.close()
 
 
 if __name__ == "__main__":
