@@ -43,9 +43,11 @@ def per_particle_bytes(max_neighbours, real):
     (mps.pair_w, pair_inv_r), the per-phase driver's full rows (pressure.off, col) and the
     one-kernel driver's packed lower triangle (pressure.lower, lower_col: half the slots).
     Vectors: 31 of ``real`` (particle state, sorted positions, the two CG drivers' vectors)
-    and 16 of int32 (kinds, flags, cell and row bookkeeping)."""
+    and 16 of int32 (kinds, flags, cell and row bookkeeping); two more of ``real`` cover the
+    pressure schemes' own (mps.p_hat for cmps; pressure.n_start and rate_start for hs_ecs),
+    under 1 % of the total."""
     slots = max_neighbours * (2 * real + real + I32 + (real + I32) / 2) + (max_neighbours + 1) * I32
-    return slots + 31 * real + 16 * I32
+    return slots + 33 * real + 16 * I32
 
 
 def dem_bytes(n_dem, n_segments, real):

@@ -47,7 +47,7 @@ def test_memory_estimate_matches_the_fields_a_simulation_allocates(name, l0):
 
 
 def test_a_run_too_big_for_the_memory_is_refused_in_a_line_naming_estimate_limit_and_l0(monkeypatch, capsys):
-    """dam_break at l0 = 2e-4 m (3.2 M particles, 18.4 GB by the estimate) with 16 GB
+    """dam_break at l0 = 2e-4 m (3.2 M particles, 18.5 GB by the estimate) with 16 GB
     available: refused before Taichi starts, naming the estimate, the limit, --l0 and a spacing
     that fits; the spacing named does fit."""
     monkeypatch.setattr(memory, "available_bytes", lambda: 16e9)
@@ -56,7 +56,7 @@ def test_a_run_too_big_for_the_memory_is_refused_in_a_line_naming_estimate_limit
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: solver.l0 = 0.0002 m"), err
-    assert "18.4 GB" in err and "16.0 GB available" in err and "--l0" in err
+    assert "18.5 GB" in err and "16.0 GB available" in err and "--l0" in err
     fits = float(err.split("--l0 (")[1].split(" m fits")[0])
     assert fits > 2e-4 and estimate_at("dam_break", fits).bytes <= 16e9
 
@@ -77,7 +77,7 @@ def machine_refuses(name, l0):
 
 @pytest.mark.parametrize("l0", ["1.5e-4", "2e-5"])
 def test_too_big_for_this_machine_is_refused_in_under_5_s_with_nothing_allocated(tmp_path, l0):
-    """As a user types it, on this machine's own memory: dam_break at 1.5e-4 m (32.5 GB by the
+    """As a user types it, on this machine's own memory: dam_break at 1.5e-4 m (32.6 GB by the
     estimate; the project's machines have 24 GB) and at 2e-5 m (3 TB). Exit 2 within 5 s, one
     line, no traceback, no output folder and no lock left; the process stayed small (it never
     built the lattice: peak RSS under 0.5 GB)."""
