@@ -256,12 +256,14 @@ def stop_everywhere(client, futures, token):
 
 
 def gauge_series(records):
-    """{scene: (t, eta of each finished member on the first member's times)} for fig. 5."""
+    """{scene: (t, eta of each finished member on the first member's times)} for fig. 5; a
+    scene without wave gauges (the dam break) has none."""
     out = {}
     for r in records:
-        if r["status"] != "done":
+        path = Path(r["folder"]) / "gauges.csv"
+        if r["status"] != "done" or not path.is_file():
             continue
-        data = np.loadtxt(Path(r["folder"]) / "gauges.csv", delimiter=",", skiprows=1, ndmin=2)
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         t, eta = data[:, 0], data[:, 1]
         if r["scene"] in out:
             t0, rows = out[r["scene"]]

@@ -147,6 +147,21 @@ def made_up(crests, failed=0):
     return done + [{"status": "failed", "message": "blow-up"}] * failed
 
 
+def test_results_of_a_scene_without_gauges_have_no_figure_5(tmp_path):
+    """An ensemble of the dam break (no wave gauge) writes its tables and no fig. 5; it used
+    to stop on the missing gauges.csv as it wrote its results."""
+    from taichi_dem_mps.ensemble import write_results
+    records = []
+    for k in range(2):
+        folder = tmp_path / "members" / f"dam_break-seed{k}"
+        folder.mkdir(parents=True)
+        records.append({**made_up([None])[0], "scene": "dam_break", "folder": str(folder), "code_digest": "x"})
+    stats = write_results(tmp_path, {"piles": 2}, records)
+    assert stats["scenes"]["dam_break"]["finished"] == 2
+    assert (tmp_path / "ensemble.json").is_file() and (tmp_path / "ensemble.md").is_file()
+    assert not (tmp_path / "fig5_ensemble.png").exists()
+
+
 def test_describe_gives_the_mean_spread_and_student_t_interval():
     d = statistics.describe([1.0, 2.0, 3.0, 4.0])
     sd = math.sqrt(((1.5 ** 2 + 0.5 ** 2) * 2) / 3)  # sample sd about the mean 2.5
