@@ -23,6 +23,7 @@ import numpy as np
 import taichi as ti
 
 from .config import ConfigError
+from .outputs import written_whole
 
 FORMAT_VERSION = 1
 # Checkpoints kept per run, newest first: the latest may hold the seed of a failure that came
@@ -78,18 +79,12 @@ def save(folder, sim, description, series, progress):
 
 
 def write_npz_atomically(path, arrays):
-    """``arrays`` into ``path`` (.npz) through a temporary file renamed into place: a reader
-    finds the old file or the whole new one, never a part."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    """``arrays`` into ``path`` (.npz), synced to disk and moved into place whole
+    (outputs.written_whole): a reader finds the old file or the whole new one, never a part."""
+    with written_whole(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def all_in(folder):

@@ -41,7 +41,7 @@ from .cli import OneLineErrors, parse_args as scene_args, positive_int, run_flag
 from .config import PRESETS, ConfigError
 from .interrupts import Interrupted, RaiseOnSignal, exits_cleanly
 from .members import run_member, stop_members
-from .outputs import CACHE_DIR, EXIT_FAILED, REPO_RENDERS
+from .outputs import CACHE_DIR, EXIT_FAILED, REPO_RENDERS, written_whole
 from .summary import rounded
 
 EXIT_BAD_INPUT = 2
@@ -295,9 +295,8 @@ def write_results(out, meta, records):
 
 
 def write_atomically(path, text):
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    with written_whole(path) as tmp:
+        tmp.write_text(text)
 
 
 def parse_args(argv):
