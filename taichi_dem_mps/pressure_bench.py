@@ -33,7 +33,6 @@ from .outputs import CACHE_DIR
 from .particles import WATER
 from .tradeoff import SHORT_STEP_SOLVER
 
-G = 9.81
 PAPER_STEP = 5e-5  # s: the paper's dt_MPS (its section 2(5))
 NOISE_WINDOW = 0.01  # s: the moving mean the noise is taken about (the issue's 10 ms)
 QUIET = 0.01  # m/s: RMS speed of water at rest, tests/test_still_water.py's AT_REST
@@ -74,20 +73,25 @@ def moving_mean_noise(t, y, window=NOISE_WINDOW):
     return float(np.sqrt(np.mean((y - mean) ** 2)))
 
 
-def run_sampled(scene, layout, sample, duration):
-    """Steps ``scene`` to ``duration`` on one thread, calling sample(sim) after every step;
-    returns (CPU s, None) or (CPU s, the failure's message). The process's CPU time: on one
+def run_sampled(scene, layout, sampler, duration):
+    """Steps ``scene`` to ``duration`` on one thread. ``sampler(sim)`` gives the function that
+    reads a row (or None) from the simulation after every step. Returns (CPU s, the rows as an
+    array, None) or (CPU s, None, the failure's message). The process's CPU time: on one
     thread it is the run's time alone, which a wall clock shared with other jobs is not."""
     from .solver import Simulation
     sim = Simulation(scene, layout=layout, threads=1)
+    sample = sampler(sim)
+    rows = []
     t0 = time.process_time()
     try:
         while sim.t < duration - 1e-9 * scene.solver.dt:
             sim.step()
-            sample(sim)
+            row = sample(sim)
+            if row is not None:
+                rows.append(row)
     except SimulationFailure as err:
-        return time.process_time() - t0, f"failed at t = {sim.t:.3f} s: {str(err).split(';')[0]}"
-    return time.process_time() - t0, None
+        return time.process_time() - t0, None, f"failed at t = {sim.t:.3f} s: {str(err).split(';')[0]}"
+    return time.process_time() - t0, np.array(rows), None
 
 
 def settled_still_water(cache):
@@ -105,28 +109,29 @@ def still_water(solver, settled, duration=1.0, dt=None):
     from .diagnostics import BottomPressure
     scene = load_scene("still_water").with_solver(**{**solver, **({} if dt is None else {"dt": dt})})
     same_radius = scene.solver.re_number_density == load_scene("still_water").solver.re_number_density
-    layout = settled if same_radius else None
-    rows = []
-    probe = {}
+    hydrostatic = []
 
-    def sample(sim):
-        if not probe:
-            probe["bottom"] = BottomPressure(sim, scene.output.bottom_pressure)
-            probe["water"] = sim.layout.kind == WATER
-        if sim.t < duration / 2:
-            return
-        snap = sim.particles.snapshot()
-        water = probe["water"]
-        inside = water & (snap["surface"] == 0)
-        n_error = np.sqrt(np.mean(((snap["n"][inside] - sim.constants.n0) / sim.constants.n0) ** 2))
-        speed = np.sqrt((snap["v"][water] ** 2).sum(axis=1).mean())
-        rows.append((sim.t, probe["bottom"].sample(sim.t, snap)[1], n_error, speed))
+    def sampler(sim):
+        bottom = BottomPressure(sim, scene.output.bottom_pressure)
+        hydrostatic.append(bottom.hydrostatic)
+        water = sim.layout.kind == WATER
+        n0 = sim.constants.n0
 
-    cpu, failure = run_sampled(scene, layout, sample, duration)
+        def sample(sim):
+            if sim.t < duration / 2:
+                return None
+            snap = sim.particles.snapshot()
+            inside = water & (snap["surface"] == 0)
+            n_error = np.sqrt(np.mean(((snap["n"][inside] - n0) / n0) ** 2))
+            speed = np.sqrt((snap["v"][water] ** 2).sum(axis=1).mean())
+            return sim.t, bottom.sample(sim.t, snap)[1], n_error, speed
+        return sample
+
+    cpu, rows, failure = run_sampled(scene, settled if same_radius else None, sampler, duration)
     if failure:
         return {"failure": failure}
-    t, p, n_error, speed = np.array(rows).T
-    rgh = probe["bottom"].hydrostatic
+    t, p, n_error, speed = rows.T
+    rgh = hydrostatic[0]
     return {"bottom_error": (p.mean() - rgh) / rgh, "bottom_noise": moving_mean_noise(t, p) / rgh,
             "n_error": float(np.sqrt(np.mean(n_error ** 2))), "rms_speed_end": float(speed[-1]),
             "cpu_s": cpu}
@@ -137,35 +142,35 @@ def impact(solver, l0):
     peak; and the CPU time of the run."""
     from .diagnostics import Probes, WallForces
     from .references import PLATEAU, buchner_p1, impact_scores
+    from .summary import impact_in_units
     scene = load_scene("dam_break_impact").with_solver(**{**solver, "l0": l0})
     cfg = scene.output.impact
-    rho_g_h = 1000.0 * G * cfg.column_height
-    to_star = math.sqrt(G / cfg.column_height)
-    rows = []
-    rec = {}
+    column = [p.name for p in scene.output.probes].index(cfg.probe)
+    wall = [f.name for f in scene.output.forces].index(cfg.force)
 
-    def sample(sim):
-        if not rec:
-            rec["probes"] = Probes(sim, scene.output.probes)
-            rec["forces"] = WallForces(sim, scene.output.forces)
-            rec["column"] = [p.name for p in scene.output.probes].index(cfg.probe)
-        snap = sim.particles.snapshot()
-        p = rec["probes"].sample(sim.t, snap)[1 + rec["column"]]
-        fx = rec["forces"].sample(sim.t, snap)[1]
-        rows.append((sim.t * to_star, p / rho_g_h, abs(fx) / (rho_g_h * cfg.column_height / 2)))
+    def sampler(sim):
+        probes, forces = Probes(sim, scene.output.probes), WallForces(sim, scene.output.forces)
 
-    cpu, failure = run_sampled(scene, None, sample, scene.duration)
+        def sample(sim):
+            snap = sim.particles.snapshot()
+            force = forces.sample(sim.t, snap)[1 + 2 * wall:3 + 2 * wall]
+            return (sim.t, probes.sample(sim.t, snap)[1 + column], *force)
+        return sample
+
+    cpu, rows, failure = run_sampled(scene, None, sampler, scene.duration)
     if failure:
         return {"failure": failure}
-    t_star, P, load = np.array(rows).T
+    t, p, fx, fy = rows.T
+    g = abs(scene.gravity[1])
+    t_star, P, load = impact_in_units(scene.materials.values(), cfg, g, t, p, (fx, fy))
     scores = impact_scores(t_star, P, load)
     plateau = (t_star >= PLATEAU[0]) & (t_star <= PLATEAU[1])
     late = (t_star > SECOND_PEAK[0]) & (t_star <= SECOND_PEAK[1])
     t_exp, p_exp = buchner_p1()
     late_exp = (t_exp > SECOND_PEAK[0]) & (t_exp <= SECOND_PEAK[1])
-    seconds = 1.0 / to_star  # s per unit of t*
+    window_star = NOISE_WINDOW * math.sqrt(g / cfg.column_height)  # the 10 ms window in t*
     return {**scores,
-            "plateau_noise": moving_mean_noise(t_star[plateau], P[plateau], NOISE_WINDOW / seconds),
+            "plateau_noise": moving_mean_noise(t_star[plateau], P[plateau], window_star),
             "second_peak_t_star": float(t_star[late][np.argmax(P[late])]) if late.any() else None,
             "experiment_second_peak_t_star": float(t_exp[late_exp][np.argmax(p_exp[late_exp])]),
             "cpu_s": cpu}
@@ -176,18 +181,15 @@ def surge_front(solver, duration=0.5):
     from .diagnostics import SurgeFront
     from .references import front_error, led_front_error
     scene = load_scene("dam_break").with_solver(**solver)
-    rows = []
-    rec = {}
 
-    def sample(sim):
-        if not rec:
-            rec["front"] = SurgeFront(sim, scene.output.front)
-        rows.append(rec["front"].sample(sim.t, sim.particles.snapshot()))
+    def sampler(sim):
+        front = SurgeFront(sim, scene.output.front)
+        return lambda sim: front.sample(sim.t, sim.particles.snapshot())
 
-    cpu, failure = run_sampled(scene, None, sample, duration)
+    cpu, rows, failure = run_sampled(scene, None, sampler, duration)
     if failure:
         return {"failure": failure}
-    t, front = np.array(rows).T
+    t, front = rows.T
     a = scene.output.front.column_width
     lead, led = led_front_error(t, front, a)
     return {"front_rms": front_error(t, front, a), "front_rms_led": led, "lead_T": lead, "cpu_s": cpu}

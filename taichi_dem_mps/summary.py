@@ -133,19 +133,26 @@ def report_impact(sim, folder, recorders, series, impact, g):
     scores (references.impact_scores)."""
     from .plots import plot_impact
     from .references import impact_scores
-    rho = next(m.density for m in sim.layout.materials if m.phase == "water")
-    H = impact.column_height
     probes = np.array(series["probes"])
-    t_star = probes[:, 0] * math.sqrt(g / H)
-    P = probes[:, recorders["probes"].header.index(f"p_{impact.probe}")] / (rho * g * H)
-    load = None
+    force = None
     if impact.force is not None:
         forces, header = np.array(series["forces"]), recorders["forces"].header
-        fx, fy = (forces[:, header.index(f"{c}_{impact.force}")] for c in ("Fx", "Fy"))
-        load = np.hypot(fx, fy) / (0.5 * rho * g * H * H)
+        force = [forces[:, header.index(f"{c}_{impact.force}")] for c in ("Fx", "Fy")]
+    t_star, P, load = impact_in_units(sim.layout.materials, impact, g, probes[:, 0],
+                                      probes[:, recorders["probes"].header.index(f"p_{impact.probe}")], force)
     scores = impact_scores(t_star, P, load)
     plot_impact(folder / "impact.png", t_star, P, impact.probe, scores)
     return scores
+
+
+def impact_in_units(materials, impact, g, t, p, force=None):
+    """Buchner's units for [output.impact]: t* = t sqrt(g / H), the probe's P = p / (rho g H),
+    and, given the struck wall's force (Fx, Fy), its load over rho g H^2 / 2 (None without),
+    with rho the water's density."""
+    rho = next(m.density for m in materials if m.phase == "water")
+    H = impact.column_height
+    load = None if force is None else np.hypot(*force) / (0.5 * rho * g * H * H)
+    return np.asarray(t) * math.sqrt(g / H), np.asarray(p) / (rho * g * H), load
 
 
 def report_peaks(folder, name, header, rows, title, ylabel, scale):
