@@ -1,4 +1,4 @@
-"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem|tradeoff|presets|speed|gpu|ensemble|pressure|collapse|rheology [options]``.
+"""Benchmarks that print their figures: ``python -m taichi_dem_mps.bench mps|dem|tradeoff|presets|speed|affinity|gpu|ensemble|pressure|collapse|rheology [options]``.
 
 ``mps``: the dam break at several spacings, the time step fixed at --dt where the Courant limit
 allows (steps past it are shortened and counted). Prints particles, steps per second, us per
@@ -27,7 +27,7 @@ from .collapse_bench import add_parser as add_collapse_parser, bench_collapse
 from .pressure_bench import add_parser as add_pressure_parser, bench_pressure
 from .scene import EXIT_NO_DEVICE
 from .solver import Simulation, StageProfile
-from .speed import GPU_SPACINGS, bench_ensemble, bench_gpu, bench_speed
+from .speed import GPU_SPACINGS, bench_affinity, bench_ensemble, bench_gpu, bench_speed
 from .tradeoff import BENCH_CHOICES, BENCH_VARIANTS, bench_presets, bench_tradeoff
 
 
@@ -158,6 +158,10 @@ def main(argv=None):
     speed.add_argument("--full", action="store_true", help="also the paper preset and l0 = 0.0025 m (long)")
     speed.add_argument("--cases", nargs="+", metavar="WORD", help="only the cases whose name holds a WORD "
                                                                    "(e.g. landslide, 'l0 = 0.005', start-up)")
+    aff = sub.add_parser("affinity", help="the speed cases on one thread pinned to a core against free, "
+                                          "interleaved (speed.py, affinity.py)")
+    aff.add_argument("--pairs", type=positive_int, default=3, help="interleaved pairs a case (default 3)")
+    aff.add_argument("--cases", nargs="+", metavar="WORD", help="only the cases whose name holds a WORD")
     gpu = sub.add_parser("gpu", help="the dam break and the landslide on a GPU at l0 = 0.01 to 0.00125 m: "
                                      "particle-steps per second and the largest size that runs (speed.py)")
     gpu.add_argument("--arch", choices=("cuda", "vulkan"), default="cuda")
@@ -177,6 +181,8 @@ def main(argv=None):
         check_seeds(presets, args.seeds)
     if args.what == "speed":
         return bench_speed(args)
+    if args.what == "affinity":
+        return bench_affinity(args)
     try:
         if args.what == "gpu":
             return bench_gpu(args)

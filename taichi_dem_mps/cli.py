@@ -5,11 +5,13 @@ Nothing here imports Taichi, so ``--help`` and a bad flag answer at once, withou
 
 import argparse
 import math
+import os
 import shlex
 import sys
 from dataclasses import replace
 from pathlib import Path
 
+from . import affinity
 from .config import MAX_RECORDS, PRESETS, ConfigError, check_run_size, load_scene
 
 MODULE = "taichi_dem_mps.scene"
@@ -43,7 +45,9 @@ def parse_args(argv):
     ap.add_argument("--arch", choices=("cpu", "cuda", "vulkan", "auto"), default="cpu",
                     help="the backend: cpu (default), cuda, vulkan (refused where it has no device), or "
                          "auto: CUDA, else Vulkan, else the CPU (summary.json's arch says which)")
-    ap.add_argument("--threads", type=int, help="CPU threads (1 makes a run bit-for-bit repeatable)")
+    ap.add_argument("--threads", type=threads_option,
+                    help="CPU threads: a number, or all (every core); default 1 (TDM_THREADS where set): "
+                         "bit-for-bit repeatable, and kept to one core the fastest measured on 2 cores")
     ap.add_argument("--no-video", action="store_true", help="skip the MP4/GIF")
     ap.add_argument("--fps", type=float, default=30.0, help="video frames per simulated second")
     ap.add_argument("--renderer", choices=("numpy", "ggui"), default="numpy",
@@ -73,6 +77,33 @@ def parse_args(argv):
     if args.recover is not None and len(argv) != (1 if argv[0].startswith("--recover=") else 2):
         ap.error("--recover DIR: give nothing else; the run's scene and flags are read from DIR")
     return args
+
+
+# A run takes one thread unless asked for more: it is then bit for bit repeatable, and on this
+# project's 2-core VM one thread kept to its core (affinity.py) ran faster than both cores, the
+# balanced landslide's first second in 7.5-8.2 s of run against 8.4-11.3 s and the dam break at
+# l0 = 0.005 m in 3.2-3.3 s against 3.5-5.1 s (two interleaved pairs, docs/performance.md).
+DEFAULT_THREADS = 1
+ALL_THREADS = 0  # --threads all: Taichi's own choice, every core
+
+
+def threads_option(text):
+    """argparse type of --threads: a count, or all."""
+    if text.strip() == "all":
+        return ALL_THREADS
+    return positive_int(text, "a whole number >= 1 or all")
+
+
+def default_threads():
+    """The threads of a run without --threads: TDM_THREADS where set (a count or all), else
+    DEFAULT_THREADS. Raises ConfigError naming TDM_THREADS for anything else."""
+    text = os.environ.get("TDM_THREADS", "").strip()
+    if not text:
+        return DEFAULT_THREADS
+    try:
+        return threads_option(text)
+    except argparse.ArgumentTypeError as err:
+        raise ConfigError(f"TDM_THREADS: {err}") from None
 
 
 def positive_int(text, allowed="a whole number >= 1"):
@@ -124,8 +155,9 @@ def apply_overrides(scene, args):
     warning = check_run_size(scene)
     if warning:
         print(warning, file=sys.stderr)
-    if args.threads is not None and args.threads < 1:
-        raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
+    if args.threads is None:
+        args.threads = default_threads()
+    affinity.wanted()  # a bad TDM_PIN is refused before Taichi starts
     return scene
 
 

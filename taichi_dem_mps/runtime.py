@@ -4,6 +4,7 @@ import os
 
 import taichi as ti
 
+from . import affinity
 from .failures import BackendMissing
 
 ARCHES = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
@@ -24,24 +25,29 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
     """(Re)start Taichi; returns the real type fields must use.
 
     threads=1 makes CPU runs bit-for-bit repeatable: float atomics summed by several threads
-    land in a different order every run.
+    land in a different order every run. Such a run keeps to one core (affinity.py), which
+    Taichi's pool, started here, inherits.
     """
     global _current, _started_on
     if arch not in ARCHES and arch != "auto":
         raise ValueError(f"arch must be auto or one of {sorted(ARCHES)}, got {arch!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-    if threads is None and os.environ.get("TDM_THREADS"):
+    if threads is None and os.environ.get("TDM_THREADS", "").strip() not in ("", "all"):
         threads = int(os.environ["TDM_THREADS"])
     key = (arch, precision, threads, debug)
     real = PRECISIONS[precision]
     if _current == key:
         return real
+    if threads == 1:
+        affinity.pin()
+    else:
+        affinity.unpin()
     asked = auto_choices() if arch == "auto" else ARCHES[arch]
     kwargs = dict(arch=asked, default_fp=real, default_ip=ti.i32, debug=debug,
                   log_level=ti.WARN, offline_cache=True,
                   offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
-    if threads is not None and arch in ("cpu", "auto"):
+    if threads and arch in ("cpu", "auto"):  # 0, like None, leaves Taichi every core
         kwargs["cpu_max_num_threads"] = int(threads)
     ti.init(**kwargs)
     # Taichi falls back to the CPU by itself, with only a warning: ask it what it started

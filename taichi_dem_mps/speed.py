@@ -60,20 +60,21 @@ def export_revision(rev, into):
     return Path(into)
 
 
-def run_scene(tree, argv, out, work, timeout=None):
+def run_scene(tree, argv, out, work, timeout=None, env=()):
     """The scene runner from the package in ``tree`` (not the installed one) on ``argv``, its
-    results in ``out``, its packings cached in ``work``: the finished process."""
+    results in ``out``, its packings cached in ``work``, with the variables ``env`` set: the
+    finished process."""
     cmd = [sys.executable, "-m", "taichi_dem_mps.scene", *argv, "--out", str(out), "--force", "--no-video",
            "--quiet", "--cache", str(work / "cache")]
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, **dict(env), "PYTHONPATH": str(tree)}
     return subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
 
 
-def run_case(tree, case, work):
+def run_case(tree, case, work, env=()):
     """One run of ``case`` from the package in ``tree``: its figure and its summary.json."""
     out = work / "out"
     t0 = time.perf_counter()
-    done = run_scene(tree, (*case.argv, "--threads", "1"), out, work)
+    done = run_scene(tree, (*case.argv, "--threads", "1"), out, work, env=env)
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         raise RuntimeError(f"{case.name}: exit {done.returncode} from {tree}: {done.stderr[-2000:]}")
@@ -158,6 +159,35 @@ def print_profile(summary):
     print(f"\n# stages of {summary['scene']} ({summary['steps']} steps, "
           f"{summary['pressure_iterations_per_step']:.1f} CG iterations a step), this tree:")
     print(format_profile(summary["stage_profile"], summary["wall_time_s"]))
+
+
+def bench_affinity(args):
+    """``python -m taichi_dem_mps.bench affinity``: each case on one thread pinned to a core
+    (affinity.py) and free (TDM_PIN=0), interleaved (free, pinned, free, pinned ...) after one
+    untimed run of each, and the speed-up of pinning pair by pair."""
+    from .bench import machine
+    from .tradeoff import markdown_row
+    cases = [c for c in CASES if not c.full_only and (not args.cases or any(w in c.name for w in args.cases))]
+    if not cases:
+        print(f"error: --cases: no case's name holds any of {args.cases}; the cases: "
+              f"{', '.join(c.name for c in CASES)}", file=sys.stderr)
+        return 2
+    modes = {"free": {"TDM_PIN": "0"}, "pinned": {"TDM_PIN": "1"}}
+    print(f"# bench affinity: {args.pairs} interleaved pair(s) a case, one thread, machine: {machine()}")
+    print(markdown_row(["case", "figure", "free", "pinned", "speed-up (median [range])"]))
+    print(markdown_row(["---"] * 5), flush=True)
+    with tempfile.TemporaryDirectory(prefix="tdm-affinity-") as tmp:
+        work = Path(tmp)
+        for case in cases:
+            for env in modes.values():  # untimed: packings and kernel cache warm
+                run_case(TREE, case, work, env)
+            figures = {mode: [] for mode in modes}
+            for _ in range(args.pairs):
+                for mode, env in modes.items():
+                    figures[mode].append(run_case(TREE, case, work, env)[0])
+            print(markdown_row([case.name, case.figure, spread(figures["free"]), spread(figures["pinned"]),
+                                spread(speedups(figures["free"], figures["pinned"]))]), flush=True)
+    return 0
 
 
 # GPU readiness: each scene at each spacing on the device, for as many steps as give a steady

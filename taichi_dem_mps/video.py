@@ -11,6 +11,7 @@ import imageio.v2 as imageio
 import numpy as np
 from PIL import Image
 
+from . import affinity
 from .outputs import whole_name, written_whole
 
 MP4_CRF = 20  # x264 constant quality: visually clean particle edges at modest size
@@ -110,12 +111,16 @@ class VideoWriter:
             self._gif_frames = []
 
     def _append_mp4(self, frame):
-        if self._mp4 is None:
+        if self._mp4 is not None:
+            self._mp4.append_data(_pad_to_even(frame))
+            return
+        # ffmpeg starts with the first frame, free of the core a one-thread run keeps to
+        with affinity.unpinned():
             self._mp4 = imageio.get_writer(
                 whole_name(self.paths["mp4"]), format="FFMPEG", mode="I", fps=self.fps, codec="libx264",
                 pixelformat="yuv420p", quality=None, output_params=["-crf", str(MP4_CRF)],
                 macro_block_size=1, ffmpeg_log_level="error")
-        self._mp4.append_data(_pad_to_even(frame))
+            self._mp4.append_data(_pad_to_even(frame))
 
     def _write_gif(self):
         first, *rest = self._gif_frames

@@ -114,10 +114,16 @@ def test_cli_exits_2_with_a_message_and_writes_nothing(case, tmp_path):
 
 
 @pytest.mark.parametrize("flag", [["--l0", "0"], ["--dt", "-1e-3"], ["--duration", "nan"],
-                                  ["--packing-seed", "-1"], ["--set", "solver.l0"]])
+                                  ["--packing-seed", "-1"], ["--set", "solver.l0"], ["--threads", "0"]])
 def test_cli_flags_are_checked(flag, tmp_path):
     out = tmp_path / "out"
     assert_refused(run_cli("dam_break", "--out", out, *flag), flag[0], out)
+
+
+def test_a_bad_TDM_THREADS_is_refused_naming_it(tmp_path, monkeypatch):
+    monkeypatch.setenv("TDM_THREADS", "two")
+    out = tmp_path / "out"
+    assert_refused(run_cli("dam_break", "--out", out), "TDM_THREADS: must be a whole number >= 1 or all", out)
 
 
 def test_a_set_of_an_unknown_key_is_refused_naming_it(tmp_path):
