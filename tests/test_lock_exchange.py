@@ -1,5 +1,6 @@
-"""The full-depth lock exchange (scenes/lock_exchange.toml, H = 0.1 m = 10 l0) against the
-non-Boussinesq two-layer theory of Lowe, Rottman & Linden (2005), and the theory itself."""
+"""The full-depth lock exchange (scenes/lock_exchange.toml, H = 0.1 m = 10 l0; and 20 l0 with
+water's viscosity) against the non-Boussinesq two-layer theory of Lowe, Rottman & Linden
+(2005), and the theory itself."""
 
 import json
 
@@ -9,9 +10,9 @@ from taichi_dem_mps.references import benjamin_front_speed, front_speed, lock_ex
 from taichi_dem_mps.scene import main
 
 
-def run(scene, tmp_path_factory):
+def run(scene, tmp_path_factory, *flags):
     out = tmp_path_factory.mktemp(scene) / scene
-    assert main([scene, "--out", str(out), "--no-video", "--quiet"]) == 0
+    assert main([scene, "--out", str(out), "--no-video", "--quiet", *flags]) == 0
     return json.loads((out / "summary.json").read_text())["current"]
 
 
@@ -25,6 +26,18 @@ def watery(tmp_path_factory):
     return run("lock_exchange_water_viscosity", tmp_path_factory)
 
 
+@pytest.fixture(scope="module")
+def watery_20_deep(tmp_path_factory):
+    """Water's viscosity, H = 20 l0 (l0 = 0.005 m): 9,600 fluid particles, about 25 s alone."""
+    return run("lock_exchange_water_viscosity", tmp_path_factory, "--l0", "0.005")
+
+
+def test_the_front_of_a_current_20_particles_deep_is_within_15_percent_of_the_theory(watery_20_deep, watery):
+    assert abs(watery_20_deep["ratio"] - 1.0) <= 0.15, watery_20_deep
+    # and nearer it than at 10 particles deep: the shortfall is the resolution's
+    assert watery_20_deep["ratio"] > watery["ratio"]
+
+
 def test_the_heavy_current_runs_near_the_theory(viscous, watery):
     for current in (viscous, watery):
         assert current["density_ratio"] == pytest.approx(1000 / 2650)
@@ -33,7 +46,8 @@ def test_the_heavy_current_runs_near_the_theory(viscous, watery):
 
 
 @pytest.mark.xfail(strict=True, reason="measured Fr/theory 0.81 (1e-4 m^2/s) and 0.83 (water's) at "
-                   "l0 = 0.01 m: the front slows past 3.5 H of travel (docs/validation.md, lock exchange)")
+                   "H = 10 l0: the front slows past 3.5 H of travel; 0.92 at 20 l0 with water's viscosity "
+                   "(docs/validation.md, lock exchange)")
 def test_front_within_15_percent_of_the_theory(viscous, watery):
     for current in (viscous, watery):
         assert abs(current["ratio"] - 1.0) <= 0.15, current
