@@ -3,12 +3,12 @@ side take two cores.
 
 Taichi's CPU backend hands every parallel loop of a kernel to its thread pool and waits for it,
 with one thread too: the thread that launches never runs a task itself (taichi/system/
-threading.cpp), so each loop is a hand-over between two threads, some 35 a step. Left free, the
+threading.cpp), so each loop is a hand-over between two threads, some 26 a step. Left free, the
 scheduler wakes the pool's thread on the other, idle core, and on a virtual machine an idle core
-must itself be woken first. Measured on this project's 2-core VM (python -m taichi_dem_mps.bench
-affinity): a one-thread balanced landslide runs 1.3-1.4x faster pinned to one core, where each
-hand-over is a switch on that core; the arithmetic is the same, so the results are bit for bit
-those of a free run.
+must itself be woken first. Pinned to one core, each hand-over is a switch on that core. Measured
+on this project's 2-core VM (python -m taichi_dem_mps.bench affinity, docs/performance.md): the
+one-thread speed cases run 1.06-1.17x faster pinned on a quiet host and 1.3-1.5x on a busy one.
+The arithmetic is the same, so the results are bit for bit those of a free run.
 
 A pinned process's children inherit its one core. The scene runner's own children (ensemble
 members, runs a test or a bench starts) read the mask it had before from the environment and
@@ -66,8 +66,8 @@ def pinned_core():
 
 
 def unpin():
-    """Give this thread back every core it had before it, or the process that started it,
-    pinned; release the claim."""
+    """Release this process's claim and give this thread back the cores it had before it pinned,
+    or before the pinned run that started it did."""
     global _claim
     if not hasattr(os, "sched_setaffinity"):
         return
