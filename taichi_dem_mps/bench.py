@@ -108,7 +108,7 @@ def bench_dem(args):
             dem_s / wall, calls, sim.dt_min, float(sim.mps.u_max[None]))), flush=True)
 
 
-THREADS_HELP = "CPU threads per run: 1 (default, repeatable) or 'all' (every core, what a plain run uses)"
+THREADS_HELP = "CPU threads per run: 1 (default, repeatable, as a plain run) or 'all' (every core)"
 
 
 def threads_option(text):
@@ -126,13 +126,13 @@ def main(argv=None):
     mps.add_argument("--duration", type=float, default=1.0)
     mps.add_argument("--precision", choices=("float32", "float64"), default="float64")
     mps.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
-    mps.add_argument("--threads", type=threads_option, help="CPU threads: a number, or 'all' (the default)")
+    mps.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
     mps.add_argument("--pressure-solver", choices=("auto", "one_kernel", "kernel_per_phase"), default="auto")
     dem = sub.add_parser("dem", help="DEM stage cost per MPS step against the substep count")
     dem.add_argument("--substeps", type=int, nargs="+", default=[10, 30, 100])
     dem.add_argument("--duration", type=float, default=0.5)
     dem.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
-    dem.add_argument("--threads", type=threads_option, help="CPU threads: a number, or 'all' (the default)")
+    dem.add_argument("--threads", type=threads_option, default=1, help=THREADS_HELP)
     trade = sub.add_parser("tradeoff", help="wall time against error over the accuracy knobs (tradeoff.py)")
     trade.add_argument("--full", action="store_true", help="also l0 = 0.005 and the paper preset (long)")
     trade.add_argument("--out", type=Path, default=REPO_RENDERS / "tradeoff")
