@@ -98,6 +98,36 @@ def spread(values):
     return f"{statistics.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
 
 
+def cpu_jiffies():
+    """(steal, total) CPU time of every core since boot from /proc/stat, in clock ticks; None
+    where the system has no such file."""
+    try:
+        values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (values[7] if len(values) == 8 else 0), sum(values)
+
+
+class HostState:
+    """What else the machine did over a case's timed runs: the 1-minute load average at the
+    start of each (the bench's own run counts 1) and the share of CPU time the hypervisor gave
+    to other guests (steal), which no load average inside this VM shows."""
+
+    def __init__(self):
+        self.loads = []
+        self.start = cpu_jiffies()
+
+    def sample(self):
+        self.loads.append(os.getloadavg()[0])
+
+    def describe(self):
+        end = cpu_jiffies()
+        parts = [f"load {min(self.loads):.1f}-{max(self.loads):.1f}"] if self.loads else []
+        if self.start and end and end[1] > self.start[1]:
+            parts.append(f"steal {100 * (end[0] - self.start[0]) / (end[1] - self.start[1]):.1f} %")
+        return ", ".join(parts)
+
+
 def verdict(case, ratios, new):
     if case.target_s is not None:
         return "met" if statistics.median(new) <= case.target_s else f"> {case.target_s:g} s"
@@ -131,14 +161,16 @@ def bench_speed(args):
             for label, tree in trees.items():
                 run_case(tree, case, work[label])
         print(markdown_row(["case", "figure", "this tree", "reference", "speed-up (median [range])",
-                            "target", "verdict"]))
-        print(markdown_row(["---"] * 7), flush=True)
+                            "target", "verdict", "host"]))
+        print(markdown_row(["---"] * 8), flush=True)
         profiled = None
         for case in cases:
             figures = {label: [] for label in trees}
+            host = HostState()
             for _ in range(args.pairs):
                 for label in ("old", "new"):
                     if label in trees:
+                        host.sample()
                         figure, summary = run_case(trees[label], case, work[label])
                         figures[label].append(figure)
                         profiled = profiled or (summary if label == "new" else None)
@@ -147,7 +179,7 @@ def bench_speed(args):
                       f">= {case.target_speedup:g}x" if case.target_speedup else "")
             row = markdown_row([case.name, case.figure, spread(figures["new"]),
                                 spread(figures["old"]) if ratios else "", spread(ratios) if ratios else "",
-                                target, verdict(case, ratios, figures["new"])])
+                                target, verdict(case, ratios, figures["new"]), host.describe()])
             print(row, flush=True)
     print_profile(profiled)
     return 0
@@ -174,19 +206,21 @@ def bench_affinity(args):
         return 2
     modes = {"free": {"TDM_PIN": "0"}, "pinned": {"TDM_PIN": "1"}}
     print(f"# bench affinity: {args.pairs} interleaved pair(s) a case, one thread, machine: {machine()}")
-    print(markdown_row(["case", "figure", "free", "pinned", "speed-up (median [range])"]))
-    print(markdown_row(["---"] * 5), flush=True)
+    print(markdown_row(["case", "figure", "free", "pinned", "speed-up (median [range])", "host"]))
+    print(markdown_row(["---"] * 6), flush=True)
     with tempfile.TemporaryDirectory(prefix="tdm-affinity-") as tmp:
         work = Path(tmp)
         for case in cases:
             for env in modes.values():  # untimed: packings and kernel cache warm
                 run_case(TREE, case, work, env)
             figures = {mode: [] for mode in modes}
+            host = HostState()
             for _ in range(args.pairs):
                 for mode, env in modes.items():
+                    host.sample()
                     figures[mode].append(run_case(TREE, case, work, env)[0])
             print(markdown_row([case.name, case.figure, spread(figures["free"]), spread(figures["pinned"]),
-                                spread(speedups(figures["free"], figures["pinned"]))]), flush=True)
+                                spread(speedups(figures["free"], figures["pinned"])), host.describe()]), flush=True)
     return 0
 
 

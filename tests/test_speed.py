@@ -4,7 +4,7 @@ benchmark, not a test: docs/performance.md)."""
 import pytest
 
 from taichi_dem_mps import bench
-from taichi_dem_mps.speed import CASES, figure_of, speedups, verdict
+from taichi_dem_mps.speed import CASES, HostState, figure_of, speedups, verdict
 
 
 def test_speedup_is_old_time_over_new_time_pair_by_pair():
@@ -45,3 +45,15 @@ def test_bench_gpu_without_a_cuda_device_says_so_and_runs_nothing():
     assert proc.returncode == 4, proc.stderr
     assert "no CUDA device" in proc.stderr and "Traceback" not in proc.stderr
     assert "particle-steps" not in proc.stdout
+
+
+def test_the_host_state_names_the_load_range_and_the_steal_share():
+    host = HostState()
+    for _ in range(3):
+        host.sample()
+        sum(k * k for k in range(200_000))  # some CPU time between the counters
+    text = host.describe()
+    low, high = map(float, text.split(",")[0].removeprefix("load ").split("-"))
+    assert 0 <= low <= high
+    steal = float(text.split("steal ")[1].removesuffix(" %"))
+    assert 0.0 <= steal <= 100.0
