@@ -16,7 +16,7 @@ import time
 
 from pathlib import Path
 
-from .cli import positive_int
+from .cli import positive_int, threads_option
 from .compare import SCENES as LANDSLIDES, check_seeds
 from .config import load_scene, scene_from_dict
 from .failures import BackendMissing, SimulationFailure
@@ -37,7 +37,7 @@ def machine():
 
 def bench_mps(args):
     print(f"# dam_break, {args.duration:g} s simulated, dt = {args.dt:g} s (Courant-limited), "
-          f"arch {args.arch}, threads {args.threads or 'all'}, {args.precision}, pressure solver "
+          f"arch {args.arch}, threads {args.threads}, {args.precision}, pressure solver "
           f"{args.pressure_solver}, machine: {machine()}")
     header = ("l0_m", "particles", "steps", "reduced", "steps_per_s", "us_per_particle_step",
               "cg_iters_per_step", "pressure_share", "wall_s_per_sim_s")
@@ -109,10 +109,6 @@ def bench_dem(args):
 
 
 THREADS_HELP = "CPU threads per run: 1 (default, repeatable, as a plain run) or 'all' (every core)"
-
-
-def threads_option(text):
-    return None if text == "all" else positive_int(text, "a whole number >= 1 or 'all'")
 
 
 @exits_cleanly("the figures printed so far stand; bench presets and tradeoff keep the runs they "

@@ -84,19 +84,20 @@ def parse_args(argv):
 # balanced landslide's first second in 7.5-8.2 s of run against 8.4-11.3 s and the dam break at
 # l0 = 0.005 m in 3.2-3.3 s against 3.5-5.1 s (two interleaved pairs, docs/performance.md).
 DEFAULT_THREADS = 1
-ALL_THREADS = 0  # --threads all: Taichi's own choice, every core
+ALL_THREADS = "all"  # --threads all: Taichi's own choice, every core
 
 
 def threads_option(text):
     """argparse type of --threads: a count, or all."""
-    if text.strip() == "all":
+    if text.strip() == ALL_THREADS:
         return ALL_THREADS
     return positive_int(text, "a whole number >= 1 or all")
 
 
 def default_threads():
-    """The threads of a run without --threads: TDM_THREADS where set (a count or all), else
-    DEFAULT_THREADS. Raises ConfigError naming TDM_THREADS for anything else."""
+    """The threads of a run that names none (no --threads; runtime.init without threads):
+    TDM_THREADS where set (a count or all), else DEFAULT_THREADS. Raises ConfigError naming
+    TDM_THREADS for anything else."""
     text = os.environ.get("TDM_THREADS", "").strip()
     if not text:
         return DEFAULT_THREADS

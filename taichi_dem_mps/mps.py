@@ -49,6 +49,13 @@ class MPSConstants:
     # The same sum over radius re_lap: normalises the higher-order Laplacian (laplacian = "hl").
     sum_fx2_lap: float
 
+    @property
+    def corrective_det_min(self):
+        """The determinant below which a corrective matrix sum_j r_ij e_ij^T (e_ij = r_ij w_ij /
+        r^2, radius re_n) is too near singular to invert: a hundredth of the full lattice's
+        (n0/d)^2 (a choice: a splash particle with a few neighbours on one line)."""
+        return 0.01 * (self.n0 / DIM) ** 2
+
     @classmethod
     def for_spacing(cls, l0, re_n_factor, re_lap_factor):
         re_n = re_n_factor * l0
@@ -389,7 +396,7 @@ class MPSStages:
         C_i sum_j (p_j - p_i) r_ij w_ij / r^2 with C_i = (sum_j w_ij r_ij r_ij^T / r^2)^-1 over the
         same pairs, which is exact for a linear field on any arrangement, the free surface's
         one-sided neighbourhoods included. A particle whose matrix is near singular (determinant
-        below a hundredth of the full lattice's (n0/d)^2: a choice, a splash with a few
+        below MPSConstants.corrective_det_min: a splash with a few
         neighbours on one line) keeps Koshizuka's form.
 
         A body member does not take pressure from wall and dummy particles: against a wall the
@@ -403,7 +410,6 @@ class MPSStages:
         (NaN fails every comparison) and those outside the box."""
         coef = DIM / self.c.n0
         coef_c = 1.0 / self.c.sum_fx2
-        det_min = 0.01 * (self.c.n0 / DIM) ** 2
         self.close_rate[None] = 0.0
         for i in self.pt.x:
             grad = ti.Vector.zero(self.pt.real, DIM)
@@ -450,7 +456,7 @@ class MPSStages:
                 else:
                     grad = coef * (weighted_p - p_min * weighted)
                     if ti.static(self.gradient_correction):
-                        if moment.determinant() > det_min:
+                        if moment.determinant() > self.c.corrective_det_min:
                             grad = moment.inverse() @ (weighted_p - self.pt.p[i] * weighted)
                 ti.atomic_max(self.close_rate[None], rate)
             self.pt.pressure_dv[i] = -dt[None] / self.pt.rho[i] * grad

@@ -136,8 +136,8 @@ class Rheology:
         e_ij = r_ij w(r_ij, re_n) / r^2 and M_i = sum_j r_ij e_ij^T over i's list, which is exact for
         a linear velocity field on any arrangement: at the free surface and beside a wall too,
         where the plain MPS gradient reads it short. Walls enter with their velocity (no slip).
-        A particle whose M is near singular (below a hundredth of the full lattice's
-        (n0/d)^2, as in mps.correct_by_pressure_gradient) takes the plain gradient."""
+        A particle whose M is near singular (mps.MPSConstants.corrective_det_min, as in
+        mps.correct_by_pressure_gradient) takes the plain gradient."""
         xi = self.pt.x[i]
         vi = self.pt.v[i]
         g = ti.Matrix.zero(self.pt.real, DIM, DIM)
@@ -151,7 +151,7 @@ class Rheology:
                 g += (self.pt.v[j] - vi).outer_product(e)
                 m += d.outer_product(e)
         grad = g * (DIM / self.c.n0)
-        if m.determinant() > 0.01 * (self.c.n0 / DIM) ** 2:
+        if m.determinant() > self.c.corrective_det_min:
             grad = g @ m.inverse()
         strain = 0.5 * (grad + grad.transpose())
         strain -= 0.5 * strain.trace() * ti.Matrix.identity(self.pt.real, DIM)
@@ -191,9 +191,9 @@ class Rheology:
         particles' stresses, (sigma_i + sigma_j) / 2, gives; the harmonic mean would let the free
         surface's particles, which have p = 0 and so no granular viscosity, shear off the layer
         under them: a mu(I) layer's top row ran down an incline at twice Bagnold's speed."""
-        mu = pair_viscosity(self.pt.kind[j], mu_i, self.pt.mu[j])
-        if self.slot[j] >= 0:
-            mu = 0.5 * (mu_i + self.pt.mu[j])
+        mu = 0.5 * (mu_i + self.pt.mu[j])
+        if self.slot[j] < 0:
+            mu = pair_viscosity(self.pt.kind[j], mu_i, self.pt.mu[j])
         return mu
 
     @ti.func

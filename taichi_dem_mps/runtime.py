@@ -1,10 +1,9 @@
 """Taichi start-up: one place that chooses the backend, precision and thread count."""
 
-import os
-
 import taichi as ti
 
 from . import affinity
+from .cli import ALL_THREADS, default_threads
 from .failures import BackendMissing
 
 ARCHES = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
@@ -33,13 +32,14 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
         raise ValueError(f"arch must be auto or one of {sorted(ARCHES)}, got {arch!r}")
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
-    if threads is None and os.environ.get("TDM_THREADS", "").strip() not in ("", "all"):
-        threads = int(os.environ["TDM_THREADS"])
+    if threads is None:
+        threads = default_threads()
     key = (arch, precision, threads, debug)
     real = PRECISIONS[precision]
     if _current == key:
         return real
-    if threads == 1:
+    on_cpu = arch in ("cpu", "auto")
+    if threads == 1 and on_cpu:
         affinity.pin()
     else:
         affinity.unpin()
@@ -47,7 +47,7 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
     kwargs = dict(arch=asked, default_fp=real, default_ip=ti.i32, debug=debug,
                   log_level=ti.WARN, offline_cache=True,
                   offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
-    if threads and arch in ("cpu", "auto"):  # 0, like None, leaves Taichi every core
+    if threads != ALL_THREADS and on_cpu:
         kwargs["cpu_max_num_threads"] = int(threads)
     ti.init(**kwargs)
     # Taichi falls back to the CPU by itself, with only a warning: ask it what it started

@@ -25,6 +25,7 @@ import numpy as np
 import taichi as ti
 
 from . import runtime
+from .cli import ALL_THREADS, threads_option
 from .config import SCENES_DIR, ConfigError, load_scene, tank_bounds
 from .diagnostics import WaveGauges
 from .failures import SimulationFailure
@@ -237,7 +238,7 @@ def _rgb(color):
 class Sandbox:
     """The state behind the window; the event loop and a driver script call the same methods."""
 
-    def __init__(self, window, scene_name, precision, steps_per_frame=2, threads=None):
+    def __init__(self, window, scene_name, precision, steps_per_frame=2, threads=ALL_THREADS):
         """precision: every scene runs at it (a change would restart Taichi and lose the window)."""
         self.window = window
         self.precision = precision
@@ -540,7 +541,10 @@ def parse_args(argv):
     ap.add_argument("scene", nargs="?", default="dam_break",
                     help="a scene name in scenes/ or a path to a .toml file (default dam_break)")
     ap.add_argument("--steps-per-frame", type=int, default=2, help="MPS steps per drawn frame")
-    ap.add_argument("--threads", type=int, help="CPU threads")
+    # every core by default: a person's run need not repeat bit for bit, and the window's
+    # software Vulkan (lavapipe, where there is no GPU) renders on the cores a pinned run keeps to
+    ap.add_argument("--threads", type=threads_option, default=ALL_THREADS,
+                    help="CPU threads: a number, or all (the default)")
     ap.add_argument("--script", help="a driver module with drive(sandbox) (tests, screenshots)")
     return ap.parse_args(argv)
 

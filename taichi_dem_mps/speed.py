@@ -136,14 +136,21 @@ def verdict(case, ratios, new):
     return "met" if statistics.median(ratios) >= case.target_speedup else f"< {case.target_speedup:g}x"
 
 
+def chosen_cases(words, full):
+    """The cases whose name holds one of ``words`` (every case for none), the long ones only
+    with ``full``; an empty list, said on stderr, if none is."""
+    cases = [c for c in CASES if (full or not c.full_only) and (not words or any(w in c.name for w in words))]
+    if not cases:
+        print(f"error: --cases: no case's name holds any of {words}; the cases: "
+              f"{', '.join(c.name for c in CASES)}", file=sys.stderr)
+    return cases
+
+
 def bench_speed(args):
     from .bench import machine
     from .tradeoff import markdown_row
-    cases = [c for c in CASES if (args.full or not c.full_only) and (not args.cases or
-                                                                     any(w in c.name for w in args.cases))]
+    cases = chosen_cases(args.cases, args.full)
     if not cases:
-        print(f"error: --cases: no case's name holds any of {args.cases}; the cases: "
-              f"{', '.join(c.name for c in CASES)}", file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory(prefix="tdm-speed-") as tmp:
         tmp = Path(tmp)
@@ -199,10 +206,8 @@ def bench_affinity(args):
     untimed run of each, and the speed-up of pinning pair by pair."""
     from .bench import machine
     from .tradeoff import markdown_row
-    cases = [c for c in CASES if not c.full_only and (not args.cases or any(w in c.name for w in args.cases))]
+    cases = chosen_cases(args.cases, full=False)
     if not cases:
-        print(f"error: --cases: no case's name holds any of {args.cases}; the cases: "
-              f"{', '.join(c.name for c in CASES)}", file=sys.stderr)
         return 2
     modes = {"free": {"TDM_PIN": "0"}, "pinned": {"TDM_PIN": "1"}}
     print(f"# bench affinity: {args.pairs} interleaved pair(s) a case, one thread, machine: {machine()}")

@@ -11,7 +11,6 @@ import math
 import numpy as np
 
 from . import affinity
-from .cli import ALL_THREADS
 from .frames import snapshot_name
 from .outputs import written_whole
 
@@ -52,7 +51,7 @@ def run_summary(sim, args, timing, resumed_from, packing):
         "settings": sim.settings(),
         "arch": sim.arch,  # the backend the run got (--arch auto picks; flags.arch is what was asked)
         "flags": run_flags(args),
-        "threads": "all" if args.threads == ALL_THREADS else args.threads,
+        "threads": args.threads,
         "pinned_core": affinity.pinned_core(),  # the core a one-thread run kept to (None: free)
         "stage_profile": sim.profile.as_dict(),
         "code_digest": code_digest()[:16],  # which source made this run (packing.code_digest)

@@ -119,6 +119,24 @@ def test_a_run_takes_one_thread_and_its_core_unless_asked(flags, threads, tmp_pa
         assert summary["pinned_core"] is None
 
 
+def test_the_default_threads_are_TDM_THREADS_else_one_and_all_passes_on_to_members(monkeypatch):
+    from taichi_dem_mps.cli import default_threads
+    from taichi_dem_mps.config import ConfigError
+    from taichi_dem_mps.ensemble import member_flags
+    monkeypatch.delenv("TDM_THREADS", raising=False)
+    assert default_threads() == 1
+    for text, threads in (("all", "all"), (" 3 ", 3)):
+        monkeypatch.setenv("TDM_THREADS", text)
+        assert default_threads() == threads
+    monkeypatch.setenv("TDM_THREADS", "0")
+    with pytest.raises(ConfigError, match="TDM_THREADS: must be a whole number >= 1 or all"):
+        default_threads()
+    # bench presets and tradeoff read --threads all and pass it to their members as asked, not as
+    # nothing, which the default would turn into one thread
+    from taichi_dem_mps.bench import threads_option
+    assert member_flags(threads=threads_option("all")) == ("--threads", "all")
+
+
 def test_TDM_PIN_0_leaves_a_run_free(tmp_path):
     proc, core, cores = hold(tmp_path, TDM_PIN="0")
     release(proc)
