@@ -11,7 +11,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.path import Path as MplPath
 
 from .config import ConfigError, tank_bounds
 from .particles import BODY, DUMMY, SEDIMENT, WALL, WATER
@@ -56,9 +55,19 @@ def lattice(lower, upper, l0):
 
 
 def inside(region, gx, gy):
-    path = MplPath(np.asarray(region.polygon, dtype=np.float64))
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    return path.contains_points(pts).reshape(gx.shape)
+    """Which of the points (gx, gy) lie inside the region's polygon, by the crossing-number test
+    (Haines, Graphics Gems IV, 1994) written as matplotlib's Path.contains_points writes it, to
+    the comparison: a site on an edge falls on the same side, so layouts are those matplotlib
+    gave (tests/test_geometry.py). Importing matplotlib took 0.23 s of every run's start-up."""
+    poly = np.asarray(region.polygon, dtype=np.float64)
+    result = np.zeros(np.shape(gx), dtype=bool)
+    x0, y0 = poly[-1]
+    above0 = y0 >= gy
+    for x1, y1 in poly:
+        above1 = y1 >= gy
+        result ^= (above0 != above1) & (((y1 - gy) * (x0 - x1) >= (x1 - gx) * (y0 - y1)) == above1)
+        x0, y0, above0 = x1, y1, above1
+    return result
 
 
 def depth_into_solid(solid, max_depth):

@@ -235,7 +235,8 @@ class SceneRun:
                 self.vtk.close()
         # all threads' CPU time: with one thread it is the wall time a busy machine hides
         self.timing = {"wall_time_s": time.perf_counter() - t1, "cpu_time_s": time.process_time() - cpu1,
-                       "build_time_s": self.build_s}
+                       "build_time_s": self.build_s,
+                       "time_to_first_step_s": seconds_since_process_start(sim.first_step_end)}
         progress.close()
 
     def video_writer(self):
@@ -290,6 +291,21 @@ def start_from_packing(scene, args):
         return packed_layout(scene, cache, arch=args.arch, threads=args.threads, progress=report)
     finally:
         progress.close()
+
+
+def seconds_since_process_start(moment):
+    """Seconds from this process's start to ``moment`` (a time.perf_counter()): the start-up a
+    user waits through, imports and Taichi's kernels included. The start is field 22 of
+    /proc/self/stat, in clock ticks since boot (10 ms). None where either is unknown."""
+    if moment is None:
+        return None
+    try:
+        stat = Path("/proc/self/stat").read_text()
+        started = int(stat.rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        now = time.clock_gettime(time.CLOCK_BOOTTIME)
+    except (OSError, IndexError, ValueError, AttributeError):  # AttributeError: no CLOCK_BOOTTIME
+        return None
+    return now - (time.perf_counter() - moment) - started
 
 
 def exit_without_teardown(code):

@@ -134,6 +134,7 @@ class Simulation:
         self.pressure_iterations = 0
         self.rheology_iterations = 0
         self.profile = StageProfile()
+        self.first_step_end = None  # time.perf_counter() when this process's first step ended
         self.profile.run("neighbour_search", self.cells.build)
 
     def build_solid_stages(self):
@@ -304,6 +305,8 @@ class Simulation:
             run("dem_contacts", self.dem.run, dt)
         self.t += dt
         self.steps += 1
+        if self.first_step_end is None:
+            self.first_step_end = time.perf_counter()
         self.watch_for_blow_up()
         self.dt_min = min(self.dt_min, dt)
         self.dt_max = max(self.dt_max, dt)

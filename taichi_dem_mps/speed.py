@@ -30,7 +30,9 @@ class Case:
     its target: a speed-up over the reference revision, or a time of its own (s)."""
     name: str
     argv: tuple
-    figure: str  # "wall_s": the whole process; "us_per_particle_step": inside the run
+    # "wall_s": the whole process; "us_per_particle_step": inside the run; a summary.json key
+    # (a revision that does not record it reads None)
+    figure: str
     target_speedup: float | None = None
     target_s: float | None = None
     full_only: bool = False
@@ -45,8 +47,10 @@ CASES = (
     Case("dam break l0 = 0.005", ("dam_break", "--duration", "0.25", "--l0", "0.005"), "us_per_particle_step"),
     Case("dam break l0 = 0.0025", ("dam_break", "--duration", "0.05", "--l0", "0.0025"), "us_per_particle_step",
          full_only=True),
-    # start-up to the first step done, warm caches: the issue's target is 2 s
-    Case("start-up, one step of dam break", ("dam_break", "--duration", "0.001"), "wall_s", target_s=2.0),
+    # warm caches: the issue's target is 2 s from the process's start to its first step done
+    Case("start-up to the first step", ("dam_break", "--duration", "0.001"), "time_to_first_step_s",
+         target_s=2.0),
+    Case("start-up, one step of dam break", ("dam_break", "--duration", "0.001"), "wall_s"),
 )
 
 
@@ -85,16 +89,23 @@ def run_case(tree, case, work, env=()):
 def figure_of(kind, wall, summary):
     if kind == "wall_s":
         return wall
-    particles = sum(summary["particles"].values())
-    return 1e6 * summary["wall_time_s"] / (summary["steps"] * particles)
+    if kind == "us_per_particle_step":
+        particles = sum(summary["particles"].values())
+        return 1e6 * summary["wall_time_s"] / (summary["steps"] * particles)
+    return summary.get(kind)
 
 
 def speedups(old, new):
-    """Old over new per interleaved pair (every figure is a time): above 1, this tree is faster."""
+    """Old over new per interleaved pair (every figure is a time): above 1, this tree is faster;
+    None where a tree did not record the figure."""
+    if None in old or None in new:
+        return None
     return [o / n for o, n in zip(old, new)]
 
 
 def spread(values):
+    if None in values:
+        return "not recorded"
     return f"{statistics.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
 
 
@@ -185,7 +196,7 @@ def bench_speed(args):
             target = (f"<= {case.target_s:g} s" if case.target_s is not None else
                       f">= {case.target_speedup:g}x" if case.target_speedup else "")
             row = markdown_row([case.name, case.figure, spread(figures["new"]),
-                                spread(figures["old"]) if ratios else "", spread(ratios) if ratios else "",
+                                spread(figures["old"]) if "old" in trees else "", spread(ratios) if ratios else "",
                                 target, verdict(case, ratios, figures["new"]), host.describe()])
             print(row, flush=True)
     print_profile(profiled)

@@ -1,6 +1,11 @@
 """bench speed's arithmetic and its refusal of a revision git cannot export (its runs are a
 benchmark, not a test: docs/performance.md)."""
 
+import json
+import subprocess
+import sys
+import time
+
 import pytest
 
 from taichi_dem_mps import bench
@@ -15,6 +20,21 @@ def test_figures_read_from_a_summary():
     summary = {"wall_time_s": 2.0, "steps": 1000, "particles": {"water": 1500, "wall": 500}}
     assert figure_of("wall_s", 7.5, summary) == 7.5
     assert figure_of("us_per_particle_step", 7.5, summary) == pytest.approx(1.0)
+    assert figure_of("time_to_first_step_s", 7.5, {**summary, "time_to_first_step_s": 1.25}) == 1.25
+    assert figure_of("time_to_first_step_s", 7.5, summary) is None, "a revision that does not record it"
+    assert speedups([1.0, None], [1.0, 1.0]) is None
+
+
+def test_the_time_to_the_first_step_counts_from_the_process_start(tmp_path):
+    """It holds the imports and Taichi's start before the build, and ends before the process."""
+    out = tmp_path / "run"
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "taichi_dem_mps.scene", "dam_break", "--duration", "0.001",
+                           "--out", str(out), "--no-video", "--quiet"], capture_output=True, text=True, timeout=300)
+    wall = time.perf_counter() - t0
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["build_time_s"] + summary["wall_time_s"] < summary["time_to_first_step_s"] < wall
 
 
 def test_verdict_on_the_median_speedup():
