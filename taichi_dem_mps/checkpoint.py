@@ -30,7 +30,7 @@ FORMAT_VERSION = 1
 # soon after it, so the one before stays as a second place to start from.
 KEEP = 2
 PATTERN = "checkpoint_{steps:09d}.npz"
-STAGES = ("particles", "cells", "rheology", "mps", "pressure", "wall_guard", "bodies", "dem", "clast_guard")  # Simulation attributes
+STAGES = ("particles", "cells", "rheology", "mps", "pressure", "wall_guard", "bodies", "dem")  # Simulation attributes
 COUNTERS = ("t", "steps", "reduced_steps", "dt_min", "dt_max", "pressure_iterations", "rheology_iterations")
 
 

@@ -17,7 +17,6 @@ import taichi as ti
 from . import runtime
 from .config import ConfigError
 from .failures import SimulationFailure
-from .clast_guard import ClastGuard
 from .geometry import build_layout
 from .mps import MPSConstants, MPSStages
 from .neighbours import CellList
@@ -122,8 +121,6 @@ class Simulation:
         self.walls = WallSegments(lay.wall_segments, self.real)
         self.wall_guard = WallGuard(self.particles, self.walls, s.l0)
         self.bodies, self.dem = self.build_solid_stages()
-        self.clast_guard = (ClastGuard(self.particles, self.cells, self.bodies, s.l0)
-                            if self.bodies is not None and self.has_fluid else None)
         self.dt = ti.field(self.real, ())
         # the step a stop interrupted inside its pressure solve: its dt as the step took it (a
         # float64, which self.dt in float32 is not), for the resumed step to end with
@@ -306,8 +303,6 @@ class Simulation:
             run("rigid_projection", self.bodies.project, dt)
         if self.dem is not None:
             run("dem_contacts", self.dem.run, dt)
-        if self.clast_guard is not None:
-            run("clast_guard", self.clast_guard.push_out)
         self.t += dt
         self.steps += 1
         if self.first_step_end is None:
