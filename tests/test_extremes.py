@@ -10,6 +10,7 @@ import pytest
 
 from taichi_dem_mps.config import SCENES_DIR, ConfigError, load_scene, scene_from_dict
 from taichi_dem_mps.dem import DEMStepError
+from taichi_dem_mps.failures import SimulationFailure
 from taichi_dem_mps.diagnostics import recorders_for
 from taichi_dem_mps.packing import packing_key, settling_scene
 from taichi_dem_mps.particles import SEDIMENT, WATER
@@ -246,3 +247,37 @@ def test_still_water_stays_at_rest_for_60_s_at_the_fast_preset():
     rho_g_h = 1000.0 * 9.81 * 0.3
     assert abs(np.mean(samples) - rho_g_h) / rho_g_h < 0.03
     assert math.sqrt((snap["v"][water] ** 2).sum(axis=1).mean()) < 0.01  # at rest
+
+
+def landing_cobbles(dt):
+    """Three cobbles of 48 particles at l0 = 0.005 m settling 3.5, 6.5 and 9.5 cm onto the floor
+    of a tank of still water."""
+    stone = {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}
+    return scene_from_dict({
+        "name": "landing", "duration": 0.5,
+        "solver": {"l0": 0.005, "dt": dt},
+        "materials": {"water": {"density": 1000.0, "viscosity": 1e-6}, "stone": stone},
+        "walls": [{"polygon": [[-0.05, -0.05], [0.35, -0.05], [0.35, 0.3], [0.3, 0.3], [0.3, 0.0],
+                               [0.0, 0.0], [0.0, 0.3], [-0.05, 0.3]]}],
+        "fluids": [{"material": "water", "box": [[0.0, 0.0], [0.3, 0.25]]}],
+        "bodies": [{"material": "stone", "particles": 48, "centre": [x, y]}
+                   for x, y in ((0.05, 0.06), (0.15, 0.09), (0.25, 0.12))],
+    })
+
+
+@pytest.mark.parametrize("dt", [
+    2.5e-4,
+    pytest.param(5e-4, marks=pytest.mark.xfail(
+        strict=True, raises=SimulationFailure,
+        reason="at 0.31 s water squeezed under the last cobble to land slides between two members "
+               "of its bottom row (past the collision model's 0.5 l0) into the clast and is shot out "
+               "at 911 m/s; so too at the 1 ms default (docs/validation.md, robustness)")),
+])
+def test_cobbles_landing_in_water_at_a_fine_spacing(dt):
+    sim = Simulation(landing_cobbles(dt))
+    sim.advance_to(0.5)
+    snap = sim.particles.snapshot()
+    # within 1.5 l0 of the floor (members on it stand 0.5 l0 up): at 0.25 ms the last cobble to
+    # land still rests on water draining from under it at 0.5 s, one l0 up
+    for b in range(3):
+        assert snap["x"][snap["body"] == b][:, 1].min() < 0.0075, f"cobble {b} has come down to the floor"
