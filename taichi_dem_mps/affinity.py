@@ -136,13 +136,19 @@ def preferred_order(cores):
     return sorted(cores, key=lambda c: (c != here, c))
 
 
-def current_core():
-    """The core this process last ran on (field 39 of /proc/self/stat), None where unknown."""
+def stat_field(number):
+    """Field ``number`` (counted from 1, as proc(5) does) of /proc/self/stat as an int; None
+    where the system has none. Fields 1 and 2 (pid, name) are not asked for: the name may hold
+    spaces, so the rest are counted from after its closing parenthesis."""
     try:
-        stat = Path("/proc/self/stat").read_text()
-        return int(stat.rsplit(")", 1)[1].split()[36])
+        return int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[number - 3])
     except (OSError, IndexError, ValueError):
         return None
+
+
+def current_core():
+    """The core this process last ran on, None where unknown."""
+    return stat_field(39)
 
 
 def claims_folder():

@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from . import affinity
 from .cli import parse_args, resume_command, run_settings, scene_from_args
 from .config import ConfigError
 from .failures import BackendMissing, SimulationFailure
@@ -297,15 +298,11 @@ def seconds_since_process_start(moment):
     """Seconds from this process's start to ``moment`` (a time.perf_counter()): the start-up a
     user waits through, imports and Taichi's kernels included. The start is field 22 of
     /proc/self/stat, in clock ticks since boot (10 ms). None where either is unknown."""
-    if moment is None:
+    started = affinity.stat_field(22)
+    if moment is None or started is None or not hasattr(time, "CLOCK_BOOTTIME"):
         return None
-    try:
-        stat = Path("/proc/self/stat").read_text()
-        started = int(stat.rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
-        now = time.clock_gettime(time.CLOCK_BOOTTIME)
-    except (OSError, IndexError, ValueError, AttributeError):  # AttributeError: no CLOCK_BOOTTIME
-        return None
-    return now - (time.perf_counter() - moment) - started
+    now = time.clock_gettime(time.CLOCK_BOOTTIME)
+    return now - (time.perf_counter() - moment) - started / os.sysconf("SC_CLK_TCK")
 
 
 def exit_without_teardown(code):
