@@ -415,6 +415,14 @@ class SolverConfig:
     # 4.4 m/s), so only a blow-up reaches it.
     max_speed: float = key(50.0, check=number(positive=True), unit="m/s",
                            doc="a moving particle faster than this stops the run with a report")
+    # A limiter, measured (mps.MPSStages.limit_shift): 0.2 l0 is at the fast preset's largest in
+    # the shipped landslides and lets three cobbles land in water at l0 = 0.005 m and dt = 0.5 and
+    # 1 ms, which blew up without it; 0.25 l0 let the 1 ms landing blow up
+    # (tests/test_extremes.py).
+    max_correction_shift: float = key(0.2, check=number(minimum=0.0, maximum=1.0), unit="l0",
+                                      doc="a fluid particle's pressure correction moves it at most "
+                                          "this far in a step, the rest left to the next steps "
+                                          "(counted in summary.json); 0: no limit")
     # The dam break (tests/test_dam_break.py) is measured with "minimum".
     pressure_gradient: str = key("minimum", check=choice(("minimum", "constraint", "cmps")), unit="-",
                                  doc="gradient of the correction step (mps.py): minimum (Koshizuka & "

@@ -106,7 +106,8 @@ class MPSStages:
     """The MPS stages of one step (SPEC 5, steps 1, 3 and 5) on a particle store."""
 
     def __init__(self, particles, cells, constants, gravity, collision_distance, collision_restitution,
-                 box, gradient="minimum", gradient_correction=False, laplacian="standard", rheology=None):
+                 box, gradient="minimum", gradient_correction=False, laplacian="standard", rheology=None,
+                 max_shift=0.0):
         self.gradient = gradient
         # rheology.Rheology of the non-Newtonian particles, which take their viscous step from it
         # (None: every particle's is explicit)
@@ -129,6 +130,12 @@ class MPSStages:
         self.box_lower = ti.Vector([float(box[0][0]), float(box[0][1])])
         self.box_upper = ti.Vector([float(box[1][0]), float(box[1][1])])
         self.escaped = ti.field(ti.i32, ())
+        # m: the farthest a fluid particle's pressure correction may move it in a step (0: no
+        # limit; solver.max_correction_shift says why), the farthest one was asked to move in
+        # the run, and how many corrections the limit has shortened
+        self.max_shift = float(max_shift)
+        self.largest_shift = ti.field(particles.real, ())
+        self.capped = ti.field(ti.i32, ())
         # Geometry of each neighbour-list pair at the positions of the pressure stage (written by
         # compute_number_density, read by the PPE assembly, the dummy pressure and the pressure
         # gradient, which see the same positions): w(r, re_n) and 1/r (0 for r = 0). Each pair's
@@ -465,9 +472,25 @@ class MPSStages:
         self.escaped[None] = 0
         for i in self.pt.x:
             if is_moving(self.pt.kind[i]):
+                if is_fluid(self.pt.kind[i]):
+                    self.limit_shift(i, dt[None])
                 self.pt.v[i] += self.pt.pressure_dv[i]
                 self.pt.x[i] += dt[None] * self.pt.pressure_dv[i]
                 self.watch_particle(i)
+
+    @ti.func
+    def limit_shift(self, i, dt):
+        """Shorten fluid particle i's correction u' to move it at most max_shift this step, and
+        count it. Only a particle squeezed far past its neighbours' spacing asks for more: the
+        shipped landslides' largest in 5 s are 0.05-0.08 l0 at the balanced preset and 0.13-0.20 l0
+        at the fast one, where water pressed under a landing clast at l0 = 0.005 m asked for
+        0.27, 0.42 and 1.8 l0 in its last steps before it was shot out at 911 m/s."""
+        shift = self.pt.pressure_dv[i].norm() * dt
+        ti.atomic_max(self.largest_shift[None], shift)
+        if ti.static(self.max_shift > 0):
+            if shift > self.max_shift:
+                self.pt.pressure_dv[i] *= self.max_shift / shift
+                self.capped[None] += 1
 
     @ti.func
     def watch_particle(self, i):

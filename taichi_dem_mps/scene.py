@@ -71,6 +71,11 @@ def main(argv=None):
         return err.exit_code
     print(f"{summary['scene']}: {summary['steps']} steps, {summary['simulated_time_s']:.3f} s simulated "
           f"in {summary['wall_time_s']:.1f} s wall -> {target}")
+    capped = summary["pressure_corrections_capped"]
+    if capped:
+        print(f"note: solver.max_correction_shift shortened {capped} pressure corrections of fluid "
+              f"squeezed far past its spacing; many mean a step long for this l0 (summary.json)",
+              file=sys.stderr)
     if not args.quiet:
         print(format_profile(summary["stage_profile"], summary["wall_time_s"]))
     return 0

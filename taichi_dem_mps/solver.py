@@ -111,7 +111,8 @@ class Simulation:
         self.mps = MPSStages(self.particles, self.cells, self.constants, scene.gravity,
                              s.collision_distance * s.l0, s.collision_restitution, self.box,
                              gradient=s.pressure_gradient, gradient_correction=s.gradient_correction,
-                             laplacian=s.laplacian, rheology=self.rheology)
+                             laplacian=s.laplacian, rheology=self.rheology,
+                             max_shift=s.max_correction_shift * s.l0)
         self.pressure = PressureSolver(self.particles, self.cells, self.mps, self.constants,
                                        s.compressibility, s.relaxation, s.pressure_tolerance,
                                        s.max_pressure_iterations, self.reference_density(lay),

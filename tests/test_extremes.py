@@ -249,13 +249,16 @@ def test_still_water_stays_at_rest_for_60_s_at_the_fast_preset():
     assert math.sqrt((snap["v"][water] ** 2).sum(axis=1).mean()) < 0.01  # at rest
 
 
-def landing_cobbles(dt):
+def landing_cobbles(dt, max_correction_shift=None):
     """Three cobbles of 48 particles at l0 = 0.005 m settling 3.5, 6.5 and 9.5 cm onto the floor
     of a tank of still water."""
     stone = {"density": 2650.0, "viscosity": 1e-6, "phase": "sediment"}
+    solver = {"l0": 0.005, "dt": dt}
+    if max_correction_shift is not None:
+        solver["max_correction_shift"] = max_correction_shift
     return scene_from_dict({
         "name": "landing", "duration": 0.5,
-        "solver": {"l0": 0.005, "dt": dt},
+        "solver": solver,
         "materials": {"water": {"density": 1000.0, "viscosity": 1e-6}, "stone": stone},
         "walls": [{"polygon": [[-0.05, -0.05], [0.35, -0.05], [0.35, 0.3], [0.3, 0.3], [0.3, 0.0],
                                [0.0, 0.0], [0.0, 0.3], [-0.05, 0.3]]}],
@@ -265,19 +268,25 @@ def landing_cobbles(dt):
     })
 
 
-@pytest.mark.parametrize("dt", [
-    2.5e-4,
-    pytest.param(5e-4, marks=pytest.mark.xfail(
-        strict=True, raises=SimulationFailure,
-        reason="at 0.31 s water squeezed under the last cobble to land slides between two members "
-               "of its bottom row (past the collision model's 0.5 l0) into the clast and is shot out "
-               "at 911 m/s; so too at the 1 ms default (docs/validation.md, robustness)")),
-])
+@pytest.mark.parametrize("dt", [5e-4, 1e-3])
 def test_cobbles_landing_in_water_at_a_fine_spacing(dt):
+    """Water pressed under a landing cobble slides between two members of its bottom row, into the
+    clast: the correction limiter (solver.max_correction_shift) lets it out without a blow-up."""
     sim = Simulation(landing_cobbles(dt))
     sim.advance_to(0.5)
     snap = sim.particles.snapshot()
-    # within 1.5 l0 of the floor (members on it stand 0.5 l0 up): at 0.25 ms the last cobble to
-    # land still rests on water draining from under it at 0.5 s, one l0 up
+    # within 1.5 l0 of the floor (members on it stand 0.5 l0 up)
     for b in range(3):
         assert snap["x"][snap["body"] == b][:, 1].min() < 0.0075, f"cobble {b} has come down to the floor"
+    assert sim.mps.capped[None] > 0, "the limiter was needed here"
+    # rare: a few dozen of the ~1.4 M fluid particle-steps at most
+    assert sim.mps.capped[None] < 1e-4 * sim.steps * sim.counts()["water"]
+
+
+def test_cobbles_landing_blow_up_without_the_correction_limiter():
+    """Without the limiter the same landing is shot out of the tank: at 0.31 s a water particle
+    squeezed into the last cobble's bottom row asks to move 1.8 l0 in a step and leaves at 911 m/s."""
+    sim = Simulation(landing_cobbles(5e-4, max_correction_shift=0.0))
+    with pytest.raises(SimulationFailure, match="exceeds solver.max_speed"):
+        sim.advance_to(0.5)
+    assert sim.t < 0.32

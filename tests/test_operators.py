@@ -12,7 +12,9 @@ from conftest import scene_dict
 
 
 def build(precision, **solver):
-    data = scene_dict(precision=precision, **solver)
+    # dt = 1 s reads the operators off the velocities: shifts of metres, which the correction
+    # limiter (solver.max_correction_shift) is there to cut, so it is off here
+    data = scene_dict(precision=precision, max_correction_shift=0.0, **solver)
     data["gravity"] = [0.0, 0.0]
     sim = Simulation(scene_from_dict(data))
     sim.dt[None] = 1.0
@@ -155,7 +157,7 @@ def test_cmps_conserves_momentum_of_a_free_cloud(precision, form):
     random pressures: the cmps pair forces are equal and opposite along the line of centres,
     so the cloud's linear and angular momentum stay as they were to round-off; Koshizuka's
     minimum form, the control, breaks both."""
-    data = scene_dict(precision=precision, pressure_gradient=form)
+    data = scene_dict(precision=precision, pressure_gradient=form, max_correction_shift=0.0)  # see build
     data["gravity"] = [0.0, 0.0]
     data["fluids"] = [{"material": "water", "box": [[0.1, 0.1], [0.3, 0.25]]}]
     sim = Simulation(scene_from_dict(data))
