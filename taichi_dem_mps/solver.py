@@ -64,7 +64,10 @@ def short_step_warning(solver):
 
 class StageProfile:
     """Wall time and call count of each stage (CPU kernels run synchronously, so a
-    perf_counter around the launch measures the work)."""
+    perf_counter around the launch measures the work). A stage's first call also turns its
+    kernels into machine code (from the offline cache's LLVM IR: in a 1 s landslide 0.56 s of
+    the DEM stage's 0.99 s, 1.7 s of the run's 6.9 s over all stages), so that call is also kept
+    apart, and the steady cost of a call is (seconds - first_call_s) / (calls - 1)."""
 
     def __init__(self):
         self.stages = OrderedDict()
@@ -72,13 +75,15 @@ class StageProfile:
     def run(self, name, fn, *args):
         t0 = time.perf_counter()
         out = fn(*args)
-        entry = self.stages.setdefault(name, [0, 0.0])
+        took = time.perf_counter() - t0
+        entry = self.stages.setdefault(name, [0, 0.0, took])
         entry[0] += 1
-        entry[1] += time.perf_counter() - t0
+        entry[1] += took
         return out
 
     def as_dict(self):
-        return {name: {"calls": c, "seconds": round(s, 6)} for name, (c, s) in self.stages.items()}
+        return {name: {"calls": c, "seconds": round(s, 6), "first_call_s": round(first, 6)}
+                for name, (c, s, first) in self.stages.items()}
 
 
 class Simulation:

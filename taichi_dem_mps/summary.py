@@ -90,9 +90,18 @@ def rounded(value, digits=SIGNIFICANT_DIGITS):
 
 
 def format_profile(profile, wall):
-    """The per-stage profile as lines: stage, calls, seconds, share of the run's wall time."""
+    """The per-stage profile as lines: stage, calls, seconds, share of the run's wall time, and
+    the steady cost of a call (its first, which compiles the stage's kernels, left out)."""
     return "\n".join(f"  {name:20s} {entry['calls']:8d} calls {entry['seconds']:9.2f} s "
-                     f"{100 * entry['seconds'] / max(wall, 1e-12):5.1f} %" for name, entry in profile.items())
+                     f"{100 * entry['seconds'] / max(wall, 1e-12):5.1f} %  {steady_ms(entry)}"
+                     for name, entry in profile.items())
+
+
+def steady_ms(entry):
+    """'X ms a call' after the first call, or '' for a stage called once."""
+    if entry["calls"] < 2:
+        return ""
+    return f"{1e3 * (entry['seconds'] - entry['first_call_s']) / (entry['calls'] - 1):7.3f} ms a call"
 
 
 def report_series(sim, folder, series, recorders):

@@ -1,11 +1,14 @@
 """The solver's contracts: repeatable runs, and a time step that adapts to (or refuses) a broken
 Courant limit. The stages assembled from what a scene holds: tests/test_extremes.py."""
 
+import time
+
 import numpy as np
 import pytest
 
 from taichi_dem_mps.config import SCENES_DIR, load_scene
-from taichi_dem_mps.solver import Simulation, StepLimitError
+from taichi_dem_mps.solver import Simulation, StageProfile, StepLimitError
+from taichi_dem_mps.summary import steady_ms
 
 
 def run_steps(n, threads):
@@ -95,3 +98,16 @@ def test_both_pressure_drivers_solve_the_same_system():
     scale = np.abs(solutions[0]).max()
     assert scale > 1000.0  # Pa: the column is loaded
     assert np.abs(solutions[0] - solutions[1]).max() < 1e-6 * scale
+
+
+def test_stage_profile_keeps_the_compiling_first_call_apart():
+    """A stage's first call carries its kernels' compiling; the steady cost leaves it out."""
+    profile = StageProfile()
+    delays = iter([0.05] + [0.0] * 9)
+    for _ in range(10):
+        profile.run("stage", lambda: time.sleep(next(delays)))
+    entry = profile.as_dict()["stage"]
+    assert entry["calls"] == 10 and entry["first_call_s"] >= 0.05
+    assert entry["seconds"] >= entry["first_call_s"]
+    assert float(steady_ms(entry).split()[0]) < 5.0  # ms a call, the 50 ms first call left out
+    assert steady_ms({"calls": 1, "seconds": 0.05, "first_call_s": 0.05}) == ""
