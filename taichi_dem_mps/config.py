@@ -415,10 +415,10 @@ class SolverConfig:
     # 4.4 m/s), so only a blow-up reaches it.
     max_speed: float = key(50.0, check=number(positive=True), unit="m/s",
                            doc="a moving particle faster than this stops the run with a report")
-    # A limiter, measured (mps.MPSStages.limit_shift): 0.2 l0 is at the fast preset's largest in
-    # the shipped landslides and lets three cobbles land in water at l0 = 0.005 m and dt = 0.5 and
-    # 1 ms, which blew up without it; 0.25 l0 let the 1 ms landing blow up
-    # (tests/test_extremes.py).
+    # A limiter, measured (mps.MPSStages.limit_shift, docs/validation.md): at 0.2 l0 the balanced
+    # landslides never reach it and the fast ones seldom (1-3 corrections in 5 of 18 runs), and
+    # three cobbles land in water at l0 = 0.005 m and dt = 0.5 and 1 ms, which blew up without it;
+    # 0.25 l0 let the 1 ms landing blow up (tests/test_extremes.py).
     max_correction_shift: float = key(0.2, check=number(minimum=0.0, maximum=1.0), unit="l0",
                                       doc="a fluid particle's pressure correction moves it at most "
                                           "this far in a step, the rest left to the next steps "

@@ -481,10 +481,10 @@ class MPSStages:
     @ti.func
     def limit_shift(self, i, dt):
         """Shorten fluid particle i's correction u' to move it at most max_shift this step, and
-        count it. Only a particle squeezed far past its neighbours' spacing asks for more: the
-        shipped landslides' largest in 5 s are 0.05-0.08 l0 at the balanced preset and 0.13-0.20 l0
-        at the fast one, where water pressed under a landing clast at l0 = 0.005 m asked for
-        0.27, 0.42 and 1.8 l0 in its last steps before it was shot out at 911 m/s."""
+        count it. Only a particle squeezed far past its neighbours' spacing asks for more: over
+        18 landslide piles (2.5 s) the largest were 0.04-0.09 l0 at the balanced preset and
+        0.12-0.43 l0 at the fast one, where water pressed under a landing clast at l0 = 0.005 m
+        asked for 0.27, 0.42 and 1.8 l0 in its last steps before it was shot out at 911 m/s."""
         shift = self.pt.pressure_dv[i].norm() * dt
         ti.atomic_max(self.largest_shift[None], shift)
         if ti.static(self.max_shift > 0):
