@@ -25,7 +25,7 @@ PACKING_SHARE = 0.855
 LARGE_A = 3.0
 
 
-def collapse_scene(a, width, base="granular_collapse", mu_f=None):
+def collapse_scene(a, width, base="granular_collapse", mu_f=None, seed=0):
     """The base scene with a column ``width`` (m) wide and about ``a`` times as high when settled:
     a third of its particles single grains, a third in gravel of 4 and a third in cobbles of 12
     (the base's mixture), drawn 2/3 of the width wide so that packing.loosen (1.5) spreads it
@@ -33,7 +33,7 @@ def collapse_scene(a, width, base="granular_collapse", mu_f=None):
     another friction coefficient than the scene's, the same at every a. A base whose fill has no
     clasts (scenes/granular_collapse_continuum.toml: sediment fluid on mu(I)) keeps that: a
     continuum column on every lattice site, in a tank with twice the room, since it runs out
-    further than the law."""
+    further than the law. ``seed``: the pile's realisation (packing.seed)."""
     data = read_scene_data(resolve_scene_path(base))
     l0 = data["solver"]["l0"]
     sites = round(width / l0)
@@ -57,7 +57,8 @@ def collapse_scene(a, width, base="granular_collapse", mu_f=None):
     data["output"]["snapshots"] = [data["duration"]]
     if mu_f is not None:
         data["dem"]["mu_f"] = mu_f
-    data["name"] = f"{data['name']}_a{a:g}"
+    data["packing"]["seed"] = seed
+    data["name"] = f"{data['name']}_a{a:g}" + (f"_seed{seed}" if seed else "")
     return scene_from_dict(data, source=str(resolve_scene_path(base)))
 
 
@@ -104,23 +105,29 @@ def bench_collapse(args):
     if args.continuum:
         friction = "the sediment's mu(I)"
     print(f"# {base} swept over a, L0 = {args.width:g} m, {friction} at every a, all else the "
-          f"scene's, one thread")
-    header = ("a_nominal", "a", "particles", "runout", "law", "ratio", "H_inf/L0", "H_inf/H0",
+          f"scene's, one thread, piles {' '.join(map(str, args.seeds))}")
+    header = ("a_nominal", "seed", "a", "particles", "runout", "law", "ratio", "H_inf/L0", "H_inf/H0",
               "t_stop_s", "t_stop*sqrt(g/H0)", "stopped")
     print(" ".join(f"{h:>17}" for h in header), flush=True)
     done = []
     for a in args.a:
-        scene = collapse_scene(a, args.width, base, mu_f=args.mu_f)
-        scores = run_collapse(scene, args.cache)
-        if isinstance(scores, str):
-            print(f"{a:>17g} {scores}", flush=True)
-            continue
-        s = scores
-        n = scene.fills[0].solid_particles
-        row = (a, s["aspect_ratio"], n, s["runout"], s["runout_law"], s["runout_ratio"], s["final_height"],
-               s["final_height_over_H0"], s["stop_time_s"], s["stop_time_scaled"], s["stopped"])
-        print(" ".join(f"{v:>17.4g}" if isinstance(v, float) else f"{str(v):>17}" for v in row), flush=True)
-        done.append(s)
+        ratios = []
+        for seed in args.seeds:
+            scene = collapse_scene(a, args.width, base, mu_f=args.mu_f, seed=seed)
+            scores = run_collapse(scene, args.cache)
+            if isinstance(scores, str):
+                print(f"{a:>17g} {seed:>17d} {scores}", flush=True)
+                continue
+            s = scores
+            n = scene.fills[0].solid_particles
+            row = (a, seed, s["aspect_ratio"], n, s["runout"], s["runout_law"], s["runout_ratio"],
+                   s["final_height"], s["final_height_over_H0"], s["stop_time_s"], s["stop_time_scaled"],
+                   s["stopped"])
+            print(" ".join(f"{v:>17.4g}" if isinstance(v, float) else f"{str(v):>17}" for v in row), flush=True)
+            done.append(s)
+            ratios.append(s["runout_ratio"])
+        if len(ratios) > 1:
+            print(f"# a = {a:g}: {ratio_over_piles(ratios)}", flush=True)
     large = [(s["aspect_ratio"], s["runout"]) for s in done if s["aspect_ratio"] >= LARGE_A]
     if len(large) >= 2:
         a, r = np.array(large).T
@@ -131,6 +138,15 @@ def bench_collapse(args):
         print(f"# largest runout error against the law: {100 * worst:.1f} %")
 
 
+def ratio_over_piles(ratios):
+    """'runout / law M [lo, hi] over n piles' with the Student t 95 % interval of the mean: one
+    pile's runout moves by a quarter at 10 l0 wide, so a column is judged on its piles' mean."""
+    from .ensemble_statistics import describe
+    d = describe(ratios)
+    return (f"runout / law {d['mean']:.3f} [{d['ci95'][0]:.3f}, {d['ci95'][1]:.3f}] over {d['n']} piles "
+            f"(sd {d['sd']:.3f})")
+
+
 def add_parser(sub, cache):
     p = sub.add_parser("collapse", help="the dry granular collapse swept over the aspect ratio (collapse_bench.py)")
     p.add_argument("--a", type=float, nargs="+", default=list(ASPECT_RATIOS), help="aspect ratios H0/L0")
@@ -138,5 +154,8 @@ def add_parser(sub, cache):
     p.add_argument("--mu-f", type=float, help="the DEM friction coefficient at every a (default: the scene's, 0.5)")
     p.add_argument("--continuum", action="store_true",
                    help="the column as sediment fluid on mu(I), no DEM (scenes/granular_collapse_continuum.toml)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="N",
+                   help="piles of each column (packing.seed; default 0); with more than one, the mean "
+                        "runout ratio at each a with its 95 %% interval")
     p.add_argument("--cache", type=Path, default=cache, help="folder of cached packings")
     return p
