@@ -89,3 +89,17 @@ def test_collapse_laws():
     assert collapse_law("stop_time", 2.0) == 3.0
     with pytest.raises(ValueError):
         collapse_law("runout", 0.0)
+
+
+def test_collapse_bench_piles_are_other_realisations_of_the_same_column():
+    """bench collapse --seeds: each pile is the same column (particles, tank, duration) packed
+    from another seed, and the piles' mean runout ratio carries its Student t interval."""
+    from taichi_dem_mps.collapse_bench import collapse_scene, ratio_over_piles
+    from taichi_dem_mps.packing import packing_key
+    first, other = collapse_scene(2.0, 0.2), collapse_scene(2.0, 0.2, seed=3)
+    assert (first.packing.seed, other.packing.seed) == (0, 3)
+    assert first.fills == other.fills and first.walls == other.walls and first.duration == other.duration
+    assert packing_key(first) != packing_key(other), "another seed is another cached pile"
+    # mean 1.2, sd sqrt(0.02 / 3) = 0.0816, t(0.975, 3) = 3.182: half-width 3.182 * 0.0816 / 2 = 0.130
+    line = ratio_over_piles([1.1, 1.2, 1.3, 1.2])
+    assert line == "runout / law 1.200 [1.070, 1.330] over 4 piles (sd 0.082)"
