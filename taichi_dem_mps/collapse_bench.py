@@ -124,16 +124,17 @@ def bench_collapse(args):
                    s["final_height"], s["final_height_over_H0"], s["stop_time_s"], s["stop_time_scaled"],
                    s["stopped"])
             print(" ".join(f"{v:>17.4g}" if isinstance(v, float) else f"{str(v):>17}" for v in row), flush=True)
-            done.append(s)
+            done.append((a, s))
             ratios.append(s["runout_ratio"])
         if len(ratios) > 1:
             print(f"# a = {a:g}: {ratio_over_piles(ratios)}", flush=True)
-    large = [(s["aspect_ratio"], s["runout"]) for s in done if s["aspect_ratio"] >= LARGE_A]
-    if len(large) >= 2:
+    large = [(s["aspect_ratio"], s["runout"]) for _, s in done if s["aspect_ratio"] >= LARGE_A]
+    # piles of one column differ in a by a few hundredths: a slope needs two columns
+    if len({a for a, s in done if s["aspect_ratio"] >= LARGE_A}) >= 2:
         a, r = np.array(large).T
         print(f"# large-a exponent (a >= {LARGE_A:g}): {large_a_exponent(a, r):.3f} against 2/3 "
               f"(Lajeunesse et al. 2005, Lube et al. 2005)")
-    worst = max((abs(s["runout_ratio"] - 1) for s in done), default=None)
+    worst = max((abs(s["runout_ratio"] - 1) for _, s in done), default=None)
     if worst is not None:
         print(f"# largest runout error against the law: {100 * worst:.1f} %")
 
