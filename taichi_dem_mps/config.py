@@ -337,8 +337,9 @@ PRESETS = {
     # plateau at P1 from -35 to -24 %, and the paper's 5e-5 s step stays quiet (0.005 m/s against
     # 0.42). No Khayyer-Gotoh correction added to it measured better: with hl the impact comes
     # 4 % later and the plateau stays; cmps, gc and hs raise the noise to 10-29 % of rho g h at
-    # this step. Less robust than balanced in the landslides: 2 of 24 members stopped on a
-    # particle thrown out of the tank after the first crest (docs/validation.md).
+    # this step. It asks for larger corrections than balanced in the landslides: without the
+    # correction limiter 2 of 24 members stopped on a particle thrown out of the tank after the
+    # first crest; with it all 24 ran, 22 of them with 1-7 corrections shortened (docs/validation.md).
     "accurate": {"solver": {"dt": 1e-3, "courant": 0.0, "pressure_gradient": "constraint",
                             "re_number_density": 3.1, "re_laplacian": 3.1, "relaxation": 0.01,
                             "pressure_tolerance": 1e-4, "pressure_source": "mixed"},
