@@ -121,6 +121,16 @@ def test_landslide_invariants(ranking_runs, name):
     assert_invariants(summary, state)
 
 
+@pytest.mark.parametrize("name", LANDSLIDES)
+def test_default_landslides_stay_clear_of_the_correction_limiter(ranking_runs, name):
+    """On the default preset no correction here moves a particle past 0.09 l0 a step (18 piles,
+    docs/validation.md): the limiter's 0.2 l0 (solver.max_correction_shift) is for fluid
+    squeezed far past its spacing, and shortens nothing in these runs."""
+    _, summary, _ = ranking_runs[1][name]
+    assert summary["pressure_corrections_capped"] == 0
+    assert summary["largest_correction_shift_l0"] < 0.15
+
+
 def heller_hager_ratio(summary):
     hh = summary["heller_hager_2010"][GAUGE]
     return hh["simulated_max_wave_height_m"] / hh["wave_height_m"]
