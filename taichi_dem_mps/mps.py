@@ -131,10 +131,10 @@ class MPSStages:
         self.box_upper = ti.Vector([float(box[1][0]), float(box[1][1])])
         self.escaped = ti.field(ti.i32, ())
         # m: the farthest a fluid particle's pressure correction may move it in a step (0: no
-        # limit; solver.max_correction_shift says why), the farthest one was asked to move in
-        # the run, and how many corrections the limit has shortened
+        # limit; solver.max_correction_shift says why), the square of the farthest one was asked
+        # to move in the run, and how many corrections the limit has shortened
         self.max_shift = float(max_shift)
-        self.largest_shift = ti.field(particles.real, ())
+        self.largest_shift2 = ti.field(particles.real, ())
         self.capped = ti.field(ti.i32, ())
         # Geometry of each neighbour-list pair at the positions of the pressure stage (written by
         # compute_number_density, read by the PPE assembly, the dummy pressure and the pressure
@@ -485,11 +485,12 @@ class MPSStages:
         18 landslide piles (2.5 s) the largest were 0.04-0.09 l0 at the balanced preset and
         0.12-0.43 l0 at the fast one, where water pressed under a landing clast at l0 = 0.005 m
         asked for 0.27, 0.42 and 1.8 l0 in its last steps before it was shot out at 911 m/s."""
-        shift = self.pt.pressure_dv[i].norm() * dt
-        ti.atomic_max(self.largest_shift[None], shift)
+        dv = self.pt.pressure_dv[i]
+        shift2 = dv.dot(dv) * dt * dt  # squared: the square root only where the limit acts
+        ti.atomic_max(self.largest_shift2[None], shift2)
         if ti.static(self.max_shift > 0):
-            if shift > self.max_shift:
-                self.pt.pressure_dv[i] *= self.max_shift / shift
+            if shift2 > self.max_shift * self.max_shift:
+                self.pt.pressure_dv[i] = dv * (self.max_shift / ti.sqrt(shift2))
                 self.capped[None] += 1
 
     @ti.func

@@ -45,7 +45,7 @@ def run_summary(sim, args, timing, resumed_from, packing):
         "warnings": sim.warnings,
         "fluid_put_back_out_of_walls": int(sim.wall_guard.pushed[None]),
         "pressure_corrections_capped": int(sim.mps.capped[None]),
-        "largest_correction_shift_l0": sim.mps.largest_shift[None] / sim.constants.l0,
+        "largest_correction_shift_l0": math.sqrt(sim.mps.largest_shift2[None]) / sim.constants.l0,
         "dem_substeps": sim.dem.substeps if sim.dem is not None else 0,
         "pressure_iterations_per_step": sim.pressure_iterations / max(sim.steps, 1),
         "rheology_iterations_per_step": sim.rheology_iterations / max(sim.steps, 1),
