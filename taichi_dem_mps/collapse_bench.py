@@ -128,10 +128,10 @@ def bench_collapse(args):
             ratios.append(s["runout_ratio"])
         if len(ratios) > 1:
             print(f"# a = {a:g}: {ratio_over_piles(ratios)}", flush=True)
-    large = [(s["aspect_ratio"], s["runout"]) for _, s in done if s["aspect_ratio"] >= LARGE_A]
+    large = [(nominal, s) for nominal, s in done if s["aspect_ratio"] >= LARGE_A]
     # piles of one column differ in a by a few hundredths: a slope needs two columns
-    if len({a for a, s in done if s["aspect_ratio"] >= LARGE_A}) >= 2:
-        a, r = np.array(large).T
+    if len({nominal for nominal, _ in large}) >= 2:
+        a, r = np.array([(s["aspect_ratio"], s["runout"]) for _, s in large]).T
         print(f"# large-a exponent (a >= {LARGE_A:g}): {large_a_exponent(a, r):.3f} against 2/3 "
               f"(Lajeunesse et al. 2005, Lube et al. 2005)")
     worst = max((abs(s["runout_ratio"] - 1) for _, s in done), default=None)

@@ -103,3 +103,27 @@ def test_collapse_bench_piles_are_other_realisations_of_the_same_column():
     # mean 1.2, sd sqrt(0.02 / 3) = 0.0816, t(0.975, 3) = 3.182: half-width 3.182 * 0.0816 / 2 = 0.130
     line = ratio_over_piles([1.1, 1.2, 1.3, 1.2])
     assert line == "runout / law 1.200 [1.070, 1.330] over 4 piles (sd 0.082)"
+
+
+@pytest.mark.parametrize("columns", [(4.0,), (4.0, 8.0)])
+def test_collapse_bench_fits_the_exponent_across_columns_only(monkeypatch, capsys, columns):
+    """Piles of one column differ in a by hundredths, so their slope in log-log is noise (one
+    column's four piles once read -0.81): the exponent needs two columns."""
+    from types import SimpleNamespace
+    from taichi_dem_mps import collapse_bench
+    runs = iter([(3.6, 5.2), (3.59, 5.04), (6.9, 8.42), (6.88, 8.6)])
+
+    def scores(scene, cache):
+        a, runout = next(runs)
+        return {"aspect_ratio": a, "runout": runout, "runout_law": 1.0, "runout_ratio": 1.1,
+                "final_height": 1.0, "final_height_over_H0": 1.0, "stop_time_s": 1.0,
+                "stop_time_scaled": 1.0, "stopped": True}
+    monkeypatch.setattr(collapse_bench, "run_collapse", scores)
+    collapse_bench.bench_collapse(SimpleNamespace(continuum=False, mu_f=None, width=0.2, seeds=[0, 1],
+                                                  a=list(columns), cache=None))
+    fitted = [line for line in capsys.readouterr().out.splitlines() if "large-a exponent" in line]
+    if len(columns) == 1:
+        assert fitted == []
+    else:
+        exponent = np.polyfit(np.log([3.6, 3.59, 6.9, 6.88]), np.log([5.2, 5.04, 8.42, 8.6]), 1)[0]
+        assert fitted and f"{exponent:.3f}" in fitted[0]
