@@ -279,7 +279,8 @@ def test_cobbles_landing_in_water_at_a_fine_spacing(dt):
     for b in range(3):
         assert snap["x"][snap["body"] == b][:, 1].min() < 0.0075, f"cobble {b} has come down to the floor"
     assert sim.mps.capped[None] > 0, "the limiter was needed here"
-    # rare: a few dozen of the ~1.4 M fluid particle-steps at most
+    # rare: 7 and 13 of the 2.8 M and 1.4 M fluid particle-steps; at 1.5 ms, a step long for this
+    # spacing, 374 of 0.9 M (4e-4) and the limiter does a shorter step's work
     assert sim.mps.capped[None] < 1e-4 * sim.steps * sim.counts()["water"]
 
 

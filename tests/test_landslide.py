@@ -123,8 +123,9 @@ def test_landslide_invariants(ranking_runs, name):
 
 @pytest.mark.parametrize("name", LANDSLIDES)
 def test_default_landslides_stay_clear_of_the_correction_limiter(ranking_runs, name):
-    """On the default preset no correction here moves a particle past 0.09 l0 a step (18 piles,
-    docs/validation.md): the limiter's 0.2 l0 (solver.max_correction_shift) is for fluid
+    """On the default preset no correction moved a particle past 0.09 l0 in a step: 0.043-0.091 l0
+    over 18 piles of the three clast scenes, 0.046-0.077 l0 over pile 0 of all four
+    (docs/validation.md). The limiter's 0.2 l0 (solver.max_correction_shift) is for fluid
     squeezed far past its spacing, and shortens nothing in these runs."""
     _, summary, _ = ranking_runs[1][name]
     assert summary["pressure_corrections_capped"] == 0

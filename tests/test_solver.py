@@ -108,6 +108,6 @@ def test_stage_profile_keeps_the_compiling_first_call_apart():
         profile.run("stage", lambda: time.sleep(next(delays)))
     entry = profile.as_dict()["stage"]
     assert entry["calls"] == 10 and entry["first_call_s"] >= 0.05
-    assert entry["seconds"] >= entry["first_call_s"]
+    assert entry["seconds"] - entry["first_call_s"] < 0.01, "the nine later calls sleep 0 s"
     assert float(steady_ms(entry).split()[0]) < 5.0  # ms a call, the 50 ms first call left out
     assert steady_ms({"calls": 1, "seconds": 0.05, "first_call_s": 0.05}) == ""
