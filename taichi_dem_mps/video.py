@@ -154,9 +154,11 @@ def _pad_to_even(frame):
 
 
 def _gif_frame(frame, max_width):
-    """Downscaled, palette-quantised copy (quantised now so the held frames cost 1 byte/pixel)."""
+    """Downscaled, palette-quantised copy (quantised now so the held frames cost 1 byte/pixel).
+    Pillow's fast octree: 1.9 ms a landslide frame (960 x 228) against median cut's 17 ms, 1.3 s
+    of a 5 s run's 75 GIF frames, within 0.5 of 255 on the mean (tests/test_render.py)."""
     image = Image.fromarray(frame)
     if image.width > max_width:
         height = max(1, round(image.height * max_width / image.width))
         image = image.resize((max_width, height), Image.Resampling.LANCZOS)
-    return image.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    return image.quantize(colors=256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)

@@ -8,7 +8,7 @@ from PIL import Image
 from taichi_dem_mps.particles import BODY, DUMMY, REMOVED, SEDIMENT, WALL, WATER
 from taichi_dem_mps.render import (BACKGROUND, KIND_COLORS, body_color, estimate_spacing,
                                    render_frame, viewport_for)
-from taichi_dem_mps.video import VideoWriter, frame_times, gif_durations_ms
+from taichi_dem_mps.video import VideoWriter, _gif_frame, frame_times, gif_durations_ms
 
 L0 = 0.01
 VIEW = ((-0.05, 0.65), (-0.05, 0.35))
@@ -183,6 +183,20 @@ def test_mp4_and_gif_decode_with_expected_frames_size_and_rate(tmp_path):
     with Image.open(tmp_path / "clip.gif") as im:
         durations = [im.info["duration"] for _ in _seek_all(im)]
     assert sum(durations) == pytest.approx(1000 * 5 * 2 / fps, abs=10)
+
+
+def test_gif_copy_of_a_rendered_frame_keeps_its_colours():
+    """The GIF's palette (Pillow's fast octree) is judged on a rendered frame downscaled as a
+    landslide's is, against the downscaled frame itself: the particles' colours survive."""
+    frame = render_frame(_scene(), VIEW, t=0.3, size=SIZE, l0=L0)
+    width = 2 * SIZE[0] // 3
+    scaled = np.asarray(Image.fromarray(frame).resize((width, round(SIZE[1] * width / SIZE[0])),
+                                                      Image.Resampling.LANCZOS), dtype=np.int64)
+    gif = np.asarray(_gif_frame(frame, width).convert("RGB"), dtype=np.int64)
+    error = np.abs(gif - scaled)
+    assert gif.shape == scaled.shape
+    assert error.mean() < 1.0  # of 255
+    assert np.percentile(error.max(axis=2), 99.9) <= 16
 
 
 def _seek_all(im):
