@@ -1,6 +1,7 @@
 """Taichi start-up: one place that chooses the backend, precision and thread count."""
 
 import taichi as ti
+from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
 
 from . import affinity
 from .cli import ALL_THREADS, default_threads
@@ -18,6 +19,21 @@ OFFLINE_CACHE_BYTES = 1024 ** 3
 
 _current = None
 _started_on = None  # the backend Taichi actually runs on: "cpu", "cuda" or "vulkan"
+
+# Taichi's front end, which runs for every kernel in every process (the offline cache is keyed on
+# the IR it builds), writes for each node of the kernel's AST the message an error there would
+# carry: file, line, and the source line wrapped at 80 columns with a caret line under the
+# node's span. That caret text took 0.3 s of the 2 s to a warm dam break's first step (1.62-1.71
+# s without it against 1.92-2.19 s, four interleaved pairs, one thread). A compile error still
+# names the file, line, function and source line (tests/test_runtime.py); debug runs keep
+# Taichi's own text, and so does a Taichi other than the 1.7 whose context this reads.
+_full_pos_info = ASTTransformerContext.get_pos_info
+SHORT_POS_INFO_TAICHI = (1, 7)
+
+
+def _short_pos_info(ctx, node):
+    return (f'File "{ctx.file}", line {node.lineno + ctx.lineno_offset}, in {ctx.func.func.__name__}:\n'
+            f"{ctx.src[node.lineno - 1]}\n")
 
 
 def init(arch="cpu", precision="float64", threads=None, debug=False):
@@ -49,6 +65,8 @@ def init(arch="cpu", precision="float64", threads=None, debug=False):
                   offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
     if threads != ALL_THREADS and on_cpu:
         kwargs["cpu_max_num_threads"] = int(threads)
+    short = not debug and tuple(ti.__version__[:2]) == SHORT_POS_INFO_TAICHI
+    ASTTransformerContext.get_pos_info = _short_pos_info if short else _full_pos_info
     ti.init(**kwargs)
     # Taichi falls back to the CPU by itself, with only a warning: ask it what it started
     got = ti.lang.impl.current_cfg().arch
