@@ -155,8 +155,9 @@ def _pad_to_even(frame):
 
 def _gif_frame(frame, max_width):
     """Downscaled, palette-quantised copy (quantised now so the held frames cost 1 byte/pixel).
-    Pillow's fast octree: 1.9 ms a landslide frame (960 x 228) against median cut's 17 ms, 1.3 s
-    of a 5 s run's 75 GIF frames, within 0.5 of 255 on the mean (tests/test_render.py)."""
+    Pillow's fast octree: 1.9 ms a landslide frame (960 x 228) against median cut's 17 ms, 1.2 s
+    over a 5 s run's 75 GIF frames; mean error 0.49 of 255 on that frame (tests/test_render.py
+    holds it to its frame's colours)."""
     image = Image.fromarray(frame)
     if image.width > max_width:
         height = max(1, round(image.height * max_width / image.width))
