@@ -28,8 +28,7 @@ def lock_exchange_scene(depth, viscosity, rows=ROWS):
     shipped = load_scene(BASE)
     heavy = shipped.output.current.material
     scene = scaled_scene(shipped, depth / shipped.output.current.depth)
-    materials = {name: replace(m, viscosity=viscosity if name == heavy else m.viscosity)
-                 for name, m in shipped.materials.items()}
+    materials = {**shipped.materials, heavy: replace(shipped.materials[heavy], viscosity=viscosity)}
     scene = replace(scene, materials=materials, name=f"{BASE}_H{depth:g}_nu{viscosity:g}")
     return scene.with_solver(l0=depth / rows, compressibility=shipped.solver.compressibility)
 

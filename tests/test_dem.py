@@ -361,4 +361,3 @@ def test_set_up_errors_and_particle_selection(head_on):
     coarse = dem.DEMContacts(lab.particles, lab.bodies, lab.cells, L0, substeps=1)
     with pytest.raises(ValueError, match="substeps=1 .* use substeps >= "):
         coarse.run(2e-3)
-

@@ -111,8 +111,7 @@ def test_the_bench_prints_a_row_per_run(capsys):
     """The whole bench command on a coarse current (5 particles deep, about 2 s)."""
     from taichi_dem_mps import bench
     assert bench.main(["lock-exchange", "--rows", "5", "--viscosity", "1e-4"]) == 0
-    rows = [line.split() for line in capsys.readouterr().out.splitlines() if not line.startswith(("#", " " * 8 + "H"))]
-    rows = [r for r in rows if r and r[0] == "0.1"]
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.split()[:1] == ["0.1"]]
     assert len(rows) == 1, rows
     depth, l0, nu, re, speed, froude, theory, ratio, cpu = map(float, rows[0])
     assert (l0, nu, round(re)) == (0.02, 1e-4, 659)

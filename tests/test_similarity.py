@@ -22,9 +22,8 @@ def with_explicit_dashpots(scene):
     """The DEM dashpots the scene leaves to dem.py's calibrated constants, written into it, so
     that they scale too."""
     d = scene.dem
-    eta_n = dem.ETA_N if d.eta_n is None else d.eta_n
-    eta_s = eta_n * d.k_s / d.k_n if d.eta_s is None else d.eta_s
-    return replace(scene, dem=replace(d, eta_n=eta_n, eta_s=eta_s))
+    return replace(scene, dem=replace(d, eta_n=dem.ETA_N if d.eta_n is None else d.eta_n,
+                                      eta_s=dem.ETA_S if d.eta_s is None else d.eta_s))
 
 
 def state_after(scene, steps, k):
